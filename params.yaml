@@ -1,0 +1,73 @@
+# thermodepth hyperparameters: one section per stage, every key required and typed
+# (schema: src/thermodepth/params.py). Editing a key reruns only the stages that use it.
+
+synth:                      # synthetic raw-thermal ViViD-layout source (stage: synthesize)
+  seed: 0                   # master seed; each sequence derives its own seed from it and its name
+  height: 256               # rendered thermal height (px)
+  width: 320                # rendered thermal width (px)
+  frames_per_sequence: 60   # raw frames per sequence before extract's speed subsampling
+  num_val_sequences: 2      # extra validation-only sequences per scene type
+  workers: 2                # parallel processes over sequences
+
+extract:                    # raw ViViD layout -> processed layout (stage: extract)
+  raw_root: data/raw/synthetic  # raw ViViD-layout root (or an already-processed ViViD root); point at the real dataset here
+  height: 256               # processed thermal height (px); K is scaled accordingly
+  width: 320                # processed thermal width (px)
+  min_speed: 0.15           # keep a frame once the cumulative speed since the last kept one passes this (upstream)
+  protocol: default         # default: validate on val-only sequences; paper: upstream's val lists (test sequences)
+  well_lit_frames: null     # optional path to a frame list of the well-lit part of indoor_robust_varying
+  workers: 2                # parallel processes over sequences
+
+mapping:                    # group-wise thermal mapping cache (stage: map)
+  method: tctr_lde          # tctr_lde (paper) | tctr | raw | local_window | per_frame
+  n_bins: 30                # TCTR histogram bins N_bin (paper: 30)
+  clip_limit:               # CLAHE clip limit epsilon per scene type (paper: indoor 3, outdoor 2)
+    indoor: 3.0
+    outdoor: 2.0
+  tile_grid: 8              # CLAHE tiles per side (paper: 8x8)
+  sequence_length: 3        # frames per group: target and references (upstream: 3)
+  interval: 5               # frames between target and each reference, after subsampling (upstream: 5)
+  workers: 2                # parallel processes over sequences
+
+model:                      # shared-encoder depth and pose networks
+  encoder: resnet18         # resnet18 (paper) | resnet50
+  pretrained_weights: null  # optional local torchvision-format ImageNet state dict (.pth); never downloaded
+  input_mean: 0.45          # network input = (raw / 2^14 - input_mean) / input_std
+  input_std: 0.225
+
+loss:                       # self-supervised loss, Eq. (3)-(9)
+  ssim_weight: 0.85         # gamma in Eq. (4)
+  lambda_gc: 0.5            # geometric consistency weight (paper: 0.5)
+  lambda_sm: 0.1            # smoothness weight (paper: 0.1)
+  with_ssim: true           # SSIM term in L_pe
+  with_mask: true           # M_gp = 1 - G_diff weighting
+  with_auto_mask: true      # M_sp static-pixel mask
+  num_scales: 1             # decoder scales used in the loss (upstream: 1)
+  padding_mode: zeros       # grid_sample padding for warping: zeros | border
+  min_valid_fraction: 0.05  # below this fraction of valid pixels a term is reported as degenerate
+
+train:                      # training loop (stage: train)
+  mode: self_supervised     # self_supervised (paper) | supervised (GT depth upper bound)
+  seed: 0
+  device: auto              # auto (cuda if available) | cpu | cuda
+  height: 128               # training resolution (paper profile: 256)
+  width: 160                # (paper profile: 320)
+  batch_size: 4             # paper: 4
+  epochs: 4                 # paper: 200
+  epoch_size: 50            # iterations per epoch
+  lr: 1.0e-4                # Adam learning rate (official code: 1e-4)
+  betas: [0.9, 0.999]       # Adam betas
+  weight_decay: 0.0         # Adam weight decay
+  flip: true                # random horizontal flip
+  max_scale_crop: 0.15      # random scale-crop up to this fraction (upstream: 15%)
+  num_workers: 0            # DataLoader workers (0: in-process; fastest on 2 cores)
+  num_val_images: 3         # validation images logged per epoch
+
+eval:                       # depth and pose evaluation (stages: eval_depth, eval_pose)
+  min_depth: 1.0e-3         # Eigen min depth
+  max_depth:                # depth caps per scene type (upstream: indoor 10 m, outdoor 80 m)
+    indoor: 10.0
+    outdoor: 80.0
+  checkpoint: best_depth    # checkpoint used for depth evaluation
+  pose_snippet: 5           # frames per ATE/RE snippet (SfMLearner: 5)
+  num_figure_frames: 3      # frames per split in the qualitative figure

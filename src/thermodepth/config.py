@@ -1,0 +1,149 @@
+"""Strict conversion of YAML mappings into typed, frozen dataclasses.
+
+Every stage reads its hyperparameters through :func:`from_mapping`, so that a typo in
+``params.yaml`` is an error instead of a silently ignored key (style.md: "config loaders that
+silently drop unknown keys" are a habit to leave behind).
+
+Supported field types: ``bool``, ``int``, ``float`` (ints are accepted), ``str``, ``X | None``,
+``Literal[...]``, ``list[X]``, ``tuple[X, ...]``, ``dict[str, X]`` and nested dataclasses.
+
+Example:
+    >>> from dataclasses import dataclass
+    >>> @dataclass(frozen=True)
+    ... class P:
+    ...     n: int
+    >>> from_mapping(P, {"n": 3}, source="params.yaml", prefix="demo")
+    P(n=3)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
+
+T = TypeVar("T")
+
+
+class ParamsError(ValueError):
+    """A parameter file does not match its schema. The message names the file and the key."""
+
+
+def _fail(source: str, key: str, problem: str) -> typing.NoReturn:
+    raise ParamsError(f"{source}: {key}: {problem}")
+
+
+def _convert(tp: Any, value: Any, source: str, key: str) -> Any:
+    origin = get_origin(tp)
+    args = get_args(tp)
+    if tp is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        non_none = [a for a in args if a is not type(None)]
+        for arg in non_none:
+            try:
+                return _convert(arg, value, source, key)
+            except ParamsError:
+                continue
+        _fail(source, key, f"expected {tp}, got {value!r}")
+    if origin is Literal:
+        if value not in args:
+            _fail(source, key, f"must be one of {list(args)}, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        return from_mapping(tp, value, source=source, prefix=key)
+    if tp is bool:
+        if not isinstance(value, bool):
+            _fail(source, key, f"expected a boolean (true/false), got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            _fail(source, key, f"expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            _fail(source, key, f"expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            _fail(source, key, f"expected a string, got {value!r}")
+        return value
+    if origin in (list, tuple):
+        if not isinstance(value, list | tuple):
+            _fail(source, key, f"expected a list, got {value!r}")
+        if origin is tuple and not (len(args) == 2 and args[1] is Ellipsis):
+            if len(value) != len(args):
+                _fail(source, key, f"expected a list of {len(args)} items, got {value!r}")
+            items = [_convert(a, v, source, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True))]
+            return tuple(items)
+        item_tp = args[0] if args else Any
+        items = [_convert(item_tp, v, source, f"{key}[{i}]") for i, v in enumerate(value)]
+        return tuple(items) if origin is tuple else items
+    if origin is dict:
+        if not isinstance(value, Mapping):
+            _fail(source, key, f"expected a mapping, got {value!r}")
+        key_tp, val_tp = args if args else (Any, Any)
+        return {
+            _convert(key_tp, k, source, f"{key}.{k}"): _convert(val_tp, v, source, f"{key}.{k}")
+            for k, v in value.items()
+        }
+    raise TypeError(f"config: unsupported field type {tp!r} for {key}")
+
+
+def from_mapping(cls: type[T], data: Any, *, source: str, prefix: str) -> T:
+    """Build dataclass ``cls`` from ``data``; unknown, missing or mistyped keys raise ParamsError.
+
+    Args:
+        cls: a dataclass type (nested dataclasses, lists, dicts and literals are converted too).
+        data: the mapping read from YAML.
+        source: the file name, quoted in error messages.
+        prefix: the dotted key of ``data`` inside the file (e.g. ``"train"``).
+    """
+    if not isinstance(data, Mapping):
+        _fail(source, prefix, f"expected a mapping of keys, got {data!r}")
+    hints = get_type_hints(cls)
+    fields = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        _fail(source, f"{prefix}.{unknown[0]}", f"unknown key (known: {', '.join(sorted(fields))})")
+    kwargs = {}
+    for name in fields:
+        key = f"{prefix}.{name}" if prefix else name
+        if name not in data:
+            # No silent defaults: params.yaml is the one place a value is chosen.
+            _fail(source, key, "missing key")
+        kwargs[name] = _convert(hints[name], data[name], source, key)
+    try:
+        obj = cls(**kwargs)
+    except ParamsError:
+        raise
+    except ValueError as err:  # __post_init__ validation
+        _fail(source, prefix, str(err))
+    return obj
+
+
+def to_dict(obj: Any) -> Any:
+    """Plain-Python (YAML/JSON/MLflow-friendly) view of a params dataclass."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, list | tuple):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` → ``{"a.b": 1}`` (lists are kept as values), for MLflow params."""
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key))
+        else:
+            out[key] = v
+    return out

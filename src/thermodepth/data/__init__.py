@@ -1,0 +1,1 @@
+"""Dataset layouts, readers, validation and extraction (raw ViViD → processed)."""
