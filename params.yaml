@@ -33,7 +33,7 @@ model:                      # shared-encoder depth and pose networks
   encoder: resnet18         # resnet18 (paper) | resnet50
   pretrained_weights: null  # optional local torchvision-format ImageNet state dict (.pth); never downloaded
   input_mean: 0.45          # network input = (raw / 2^14 - input_mean) / input_std
-  input_std: 0.225
+  input_std: 0.225         # (one mean/std for the single thermal channel)
 
 loss:                       # self-supervised loss, Eq. (3)-(9)
   ssim_weight: 0.85         # gamma in Eq. (4)
@@ -48,7 +48,7 @@ loss:                       # self-supervised loss, Eq. (3)-(9)
 
 train:                      # training loop (stage: train)
   mode: self_supervised     # self_supervised (paper) | supervised (GT depth upper bound)
-  seed: 0
+  seed: 0                   # seeds torch, numpy and augmentation (same seed -> same metrics)
   device: auto              # auto (cuda if available) | cpu | cuda
   height: 128               # training resolution (paper profile: 256)
   width: 160                # (paper profile: 320)

@@ -78,7 +78,10 @@ def _convert(tp: Any, value: Any, source: str, key: str) -> Any:
         if origin is tuple and not (len(args) == 2 and args[1] is Ellipsis):
             if len(value) != len(args):
                 _fail(source, key, f"expected a list of {len(args)} items, got {value!r}")
-            items = [_convert(a, v, source, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True))]
+            items = [
+                _convert(a, v, source, f"{key}[{i}]")
+                for i, (a, v) in enumerate(zip(args, value, strict=True))
+            ]
             return tuple(items)
         item_tp = args[0] if args else Any
         items = [_convert(item_tp, v, source, f"{key}[{i}]") for i, v in enumerate(value)]
@@ -109,7 +112,8 @@ def from_mapping(cls: type[T], data: Any, *, source: str, prefix: str) -> T:
     fields = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        _fail(source, f"{prefix}.{unknown[0]}", f"unknown key (known: {', '.join(sorted(fields))})")
+        key = f"{prefix}.{unknown[0]}" if prefix else str(unknown[0])
+        _fail(source, key, f"unknown key (known: {', '.join(sorted(fields))})")
     kwargs = {}
     for name in fields:
         key = f"{prefix}.{name}" if prefix else name

@@ -5,7 +5,7 @@ Raw ViViD layout (``<raw_root>``)::
 
     calibration/calib_ther_to_rgb.yaml          K_Thermal: 3x3 intrinsics at the raw resolution
     <seq>/Thermal/data/000001.png                uint16 raw counts (14-bit range), one channel
-    <seq>/Warped_Depth/data_THERMAL/000001.npy   float32 [H, W] z-depth in metres, 0 = no measurement
+    <seq>/Warped_Depth/data_THERMAL/000001.npy   float32 [H, W] z-depth (m), 0 = no measurement
     <seq>/poses_thermal.txt                      N x 12, row i = camera-to-world [R|t] of frame i
     <seq>/avg_velocity_thermal.txt               N values, speed of frame i in m/s
 

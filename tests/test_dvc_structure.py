@@ -1,0 +1,137 @@
+"""dvc.yaml is complete: every stage depends on its own script and on every library module that
+script imports (transitively), metrics are uncached, and DVC analytics are off."""
+
+from __future__ import annotations
+
+import ast
+import configparser
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src"
+
+
+def _stages() -> dict[str, dict]:
+    """Stage name → stage dict with ``${item}`` expanded for foreach stages."""
+    spec = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    out: dict[str, dict] = {}
+    for name, stage in spec.items():
+        if "foreach" in stage:
+            for item in stage["foreach"]:
+                text = yaml.safe_dump(stage["do"]).replace("${item}", str(item))
+                out[f"{name}@{item}"] = yaml.safe_load(text)
+        else:
+            out[name] = stage
+    return out
+
+
+def _module_file(module: str) -> Path | None:
+    parts = module.split(".")
+    base = SRC.joinpath(*parts)
+    if (base / "__init__.py").is_file():
+        return base / "__init__.py"
+    if base.with_suffix(".py").is_file():
+        return base.with_suffix(".py")
+    return None
+
+
+def _imports(path: Path) -> set[str]:
+    """thermodepth modules imported by ``path`` (absolute imports only; the project uses them)."""
+    tree = ast.parse(path.read_text())
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        else:
+            continue
+        found.update(n for n in names if n.split(".")[0] == "thermodepth")
+    return found
+
+
+def _closure(script: Path) -> set[Path]:
+    """Library files reachable from ``script`` through thermodepth imports (incl. packages)."""
+    seen: set[Path] = set()
+    todo = [script]
+    while todo:
+        current = todo.pop()
+        for module in _imports(current):
+            parts = module.split(".")
+            # a module and every package above it run on import
+            for i in range(1, len(parts) + 1):
+                file = _module_file(".".join(parts[:i]))
+                if file is not None and file not in seen:
+                    seen.add(file)
+                    todo.append(file)
+    return seen
+
+
+def _dep_paths(stage: dict) -> list[Path]:
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    deps = []
+    for dep in stage.get("deps", []):
+        # resolve ${section.key} templating from params.yaml
+        def sub(m: re.Match) -> str:
+            value = params
+            for part in m.group(1).split("."):
+                value = value[part]
+            return str(value)
+
+        deps.append(ROOT / re.sub(r"\$\{([\w.]+)\}", sub, dep))
+    return deps
+
+
+STAGES = _stages()
+
+
+def test_analytics_off() -> None:
+    config = configparser.ConfigParser()
+    config.read(ROOT / ".dvc" / "config")
+    assert config.get("core", "analytics", fallback="true").strip().lower() == "false"
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_stage_lists_script_and_library_modules(name: str) -> None:
+    stage = STAGES[name]
+    script_match = re.search(r"python\s+(\S+\.py)", stage["cmd"])
+    assert script_match, f"{name}: cmd does not run a pipeline/ script: {stage['cmd']}"
+    script = ROOT / script_match.group(1)
+    assert script.is_file(), f"{name}: {script} does not exist"
+    deps = _dep_paths(stage)
+    assert script in deps, f"{name}: its own script {script.relative_to(ROOT)} is not a dep"
+
+    def covered(file: Path) -> bool:
+        return any(file == d or d in file.parents for d in deps)
+
+    # the top-level package __init__ only holds the version string; every other imported
+    # library file must be covered by a dep (a file or a folder above it)
+    top_init = SRC / "thermodepth" / "__init__.py"
+    missing = sorted(
+        str(f.relative_to(ROOT)) for f in _closure(script) if f != top_init and not covered(f)
+    )
+    assert not missing, f"{name}: imports library modules that are not deps: {missing}"
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_metrics_are_uncached_json_under_metrics(name: str) -> None:
+    for entry in STAGES[name].get("metrics", []):
+        path, opts = next(iter(entry.items())) if isinstance(entry, dict) else (entry, {})
+        assert path.startswith("metrics/") and path.endswith(".json"), f"{name}: {path}"
+        assert opts.get("cache") is False, f"{name}: metrics {path} must have cache: false"
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_params_keys_exist(name: str) -> None:
+    """Every params dependency names a real section or dotted key of params.yaml."""
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    for key in STAGES[name].get("params", []):
+        assert isinstance(key, str), f"{name}: only params.yaml keys are used, got {key!r}"
+        value = params
+        for part in key.split("."):
+            assert isinstance(value, dict) and part in value, f"{name}: params key {key} missing"
+            value = value[part]
