@@ -1,0 +1,389 @@
+"""The extract stage: raw ViViD layout (or an already-processed ViViD root) → processed layout.
+
+Per sequence (in parallel, one process per sequence):
+
+* frames are subsampled by upstream's speed rule (:func:`select_frames`);
+* thermal frames are resized to ``(extract.height, extract.width)`` with
+  :func:`thermodepth.data.preprocess.resize_thermal`, intrinsics scaled with
+  :func:`thermodepth.data.resample.scale_intrinsics`, GT depth carried with the masked nearest
+  :func:`thermodepth.data.resample.resize_depth`;
+* kept frames keep their original six-digit stems; ``poses_T.txt`` row ``i`` is the ``i``-th kept
+  frame; ``cam_T.txt`` is the scaled 3×3 ``K``.
+
+Then the split lists (:mod:`thermodepth.data.splits`) and ``manifest.json`` are written. Every
+input is validated while it is read; the first problem aborts the stage with one line naming the
+file, and — everything being written into a temporary directory renamed at the end — leaves no
+partial output behind.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import shutil
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from thermodepth.config import to_dict
+from thermodepth.data import layout, processed, raw, splits
+from thermodepth.data.files import read_depth_npy, read_thermal_png
+from thermodepth.data.preprocess import resize_thermal
+from thermodepth.data.resample import resize_depth, scale_intrinsics
+from thermodepth.fileio import atomic_dir, write_json, write_text
+from thermodepth.params import ExtractParams
+
+log = logging.getLogger("thermodepth.extract")
+
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = "thermodepth-processed/1"
+# Upstream deletes a prepared sequence with fewer than 3 frames (prepare_train_data_VIVID.py):
+# it cannot form a single group of target + references.
+MIN_KEPT_FRAMES = 3
+
+
+def select_frames(speeds: np.ndarray, min_speed: float) -> np.ndarray:
+    """Indices of the frames kept by upstream's speed rule (``VIVIDRawLoader.get_scene_imgs``).
+
+    The speeds of frames are summed, starting from the frame after the last kept one and
+    including the current frame; a frame is kept once that sum exceeds ``min_speed`` (strictly),
+    and the sum restarts. With ``min_speed = 0`` every frame with a non-zero speed is kept.
+
+    Args:
+        speeds: ``[N]`` per-frame average speeds (``avg_velocity_thermal.txt``).
+
+    Example:
+        >>> select_frames(np.array([0.1, 0.1, 0.2, 0.05, 0.05, 0.05, 0.5]), 0.15).tolist()
+        [1, 2, 5, 6]
+    """
+    speeds = np.asarray(speeds, dtype=np.float64)
+    if speeds.ndim != 1:
+        raise ValueError(f"select_frames: expected speeds [N], got shape {speeds.shape}")
+    keep: list[int] = []
+    cum = 0.0
+    for i, v in enumerate(speeds):
+        cum += v
+        if abs(cum) > min_speed:  # upstream: np.linalg.norm of the (scalar) running sum
+            keep.append(i)
+            cum = 0.0
+    return np.asarray(keep, dtype=np.int64)
+
+
+def read_frame_list(path: str | Path) -> list[str]:
+    """Frame stems listed in a file (one per line, or whitespace-separated; integers or stems).
+
+    Upstream's ``well_lit_from_varying.txt`` holds frame numbers (``np.genfromtxt(...).astype
+    (int)``); they are normalized to six-digit stems (``12 → "000012"``).
+    """
+    path = Path(path)
+    try:
+        tokens = path.read_text().split()
+    except FileNotFoundError:
+        raise ValueError(
+            f"{path}: well-lit frame list not found (extract.well_lit_frames)"
+        ) from None
+    stems: list[str] = []
+    for tok in tokens:
+        stem = Path(tok).stem
+        try:
+            stems.append(layout.frame_name(int(float(stem))))
+        except ValueError:
+            raise ValueError(f"{path}: '{tok}' is not a frame number or stem") from None
+    if not stems:
+        raise ValueError(f"{path}: well-lit frame list is empty")
+    return stems
+
+
+@dataclass(frozen=True)
+class SequenceJob:
+    """One output sequence to produce (picklable: sent to a worker process).
+
+    Attributes:
+        source: ``"raw"`` (raw ViViD layout) or ``"processed"`` (already-processed root).
+        root: the source root.
+        name: source sequence name.
+        out_name: output sequence name (differs for the well-lit subset).
+        height, width: processed size.
+        min_speed: speed threshold of :func:`select_frames` (raw sources only).
+        K: float64 ``[3, 3]`` raw intrinsics (raw sources only; processed ones carry their own).
+        only_stems: if set, only these frame stems are kept (after speed subsampling).
+    """
+
+    source: Literal["raw", "processed"]
+    root: Path
+    name: str
+    out_name: str
+    height: int
+    width: int
+    min_speed: float
+    K: np.ndarray | None
+    only_stems: frozenset[str] | None = None
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    # A hard link costs no space and no time; across file systems fall back to a copy.
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def _write_png(path: Path, image: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"{path}: cannot write PNG")
+
+
+def _write_sequence_meta(out: Path, poses: np.ndarray, K: np.ndarray) -> None:
+    np.savetxt(out / layout.PROC_POSES, poses.reshape(-1, 12), fmt="%.9e")
+    np.savetxt(out / layout.PROC_CAM, K, fmt="%.9e")
+
+
+def process_sequence(job: SequenceJob, out_root: Path) -> dict[str, Any]:
+    """Produce ``<out_root>/<job.out_name>`` from one source sequence; returns its statistics.
+
+    Nothing is written when fewer than :data:`MIN_KEPT_FRAMES` frames are kept (the caller
+    drops the sequence with a warning).
+    """
+    size = (job.height, job.width)
+    if job.source == "raw":
+        if job.K is None:
+            raise ValueError(f"{job.root}: raw source without calibration")
+        seq = raw.load_raw_sequence(job.root, job.name)
+        frames, poses, K_src = seq.frames, seq.poses, job.K
+        keep = select_frames(seq.speeds, job.min_speed)
+        depth_paths = [seq.depth_path(i) for i in range(len(frames))]
+    else:
+        pseq = processed.load_sequence(job.root, job.name)
+        frames, poses, K_src = pseq.frames, pseq.poses, pseq.K  # its own K, at its own size
+        keep = np.arange(len(frames))  # already subsampled
+        depth_paths = [pseq.depth_path(i) for i in range(len(frames))]
+    if job.only_stems is not None:
+        keep = np.asarray([i for i in keep if frames[i].stem in job.only_stems], dtype=np.int64)
+    stats: dict[str, Any] = {"source_frames": len(frames), "kept_frames": len(keep)}
+    if len(keep) < MIN_KEPT_FRAMES:
+        return stats
+    src_shape = read_thermal_png(frames[keep[0]]).shape
+    depth_shape = _depth_shape(job, depth_paths[keep[0]], src_shape)
+    stats["source_size"] = list(src_shape)
+    K = scale_intrinsics(K_src, src_shape, size)
+    out = out_root / job.out_name
+    (out / layout.PROC_THERMAL_DIR).mkdir(parents=True)
+    (out / layout.PROC_DEPTH_DIR).mkdir()
+    for i in keep:
+        thermal = read_thermal_png(frames[i], src_shape)  # validates every kept frame
+        depth = read_depth_npy(depth_paths[i], depth_shape)
+        png = out / layout.PROC_THERMAL_DIR / frames[i].name
+        npy = out / layout.PROC_DEPTH_DIR / f"{frames[i].stem}.npy"
+        if job.source == "processed" and src_shape == size:
+            _link_or_copy(frames[i], png)  # already at size: carry the validated file as it is
+        else:
+            _write_png(png, resize_thermal(thermal, *size))
+        if job.source == "processed" and depth_shape == size and _is_canonical(depth_paths[i]):
+            _link_or_copy(depth_paths[i], npy)
+        else:
+            np.save(npy, resize_depth(depth, *size))
+    _write_sequence_meta(out, poses[keep], K)
+    return stats
+
+
+def _is_canonical(depth_path: Path) -> bool:
+    """Whether a (validated) depth file is stored as float32 ``[H, W]`` (else it is rewritten)."""
+    stored = np.load(depth_path, mmap_mode="r", allow_pickle=False)
+    return stored.dtype == np.float32 and stored.ndim == 2
+
+
+def _depth_shape(job: SequenceJob, first: Path, thermal_shape: tuple[int, int]) -> tuple[int, int]:
+    """Expected GT depth size of a sequence: the thermal size for raw sources (depth warped into
+    the thermal camera); for processed roots, that of its first depth map, which must have the
+    thermal aspect ratio (upstream's preparation stores ``Depth_T`` unresized, at the raw size,
+    beside resized thermal frames)."""
+    if job.source == "raw":
+        return thermal_shape
+    dh, dw = read_depth_npy(first).shape
+    th, tw = thermal_shape
+    if abs(dh * tw - dw * th) > 0.01 * dh * tw:
+        raise ValueError(
+            f"{first}: depth size {(dh, dw)} does not have the aspect ratio of the thermal "
+            f"frames {thermal_shape}"
+        )
+    return (dh, dw)
+
+
+def _init_worker() -> None:
+    # One OpenCV thread per worker process: the processes already use every core.
+    cv2.setNumThreads(1)
+
+
+def _run_jobs(jobs: list[SequenceJob], out_root: Path, workers: int) -> dict[str, dict[str, Any]]:
+    """Run ``jobs`` (in ``workers`` processes when > 1); the first error cancels the rest."""
+    results: dict[str, dict[str, Any]] = {}
+    bar = tqdm(total=len(jobs), desc="extract", unit="seq")
+    try:
+        if workers <= 1 or len(jobs) <= 1:
+            for job in jobs:
+                bar.set_postfix_str(job.out_name)
+                results[job.out_name] = process_sequence(job, out_root)
+                bar.update()
+            return results
+        ctx = multiprocessing.get_context("spawn")  # no fork of a process holding OpenCV threads
+        pool = ProcessPoolExecutor(
+            max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_init_worker
+        )
+        try:
+            futures: dict[Future[dict[str, Any]], str] = {
+                pool.submit(process_sequence, job, out_root): job.out_name for job in jobs
+            }
+            for fut in as_completed(futures):
+                results[futures[fut]] = fut.result()
+                bar.set_postfix_str(futures[fut])
+                bar.update()
+        finally:
+            # Cancel what has not started and wait for what runs, so that no worker still
+            # writes into the temporary directory when the caller removes it.
+            pool.shutdown(wait=True, cancel_futures=True)
+        return results
+    finally:
+        bar.close()
+
+
+def _discover(root: Path) -> tuple[Literal["raw", "processed"], list[str]]:
+    if not root.exists():
+        raise ValueError(f"{root}: raw root not found (set extract.raw_root in params.yaml)")
+    if not root.is_dir():
+        raise ValueError(f"{root}: raw root is not a directory")
+    if raw.is_raw_root(root):
+        return "raw", raw.list_sequences(root)
+    if processed.is_processed_root(root):
+        return "processed", processed.list_sequences(root)
+    raise ValueError(
+        f"{root}: neither a raw ViViD root (no {layout.RAW_CALIB}, no "
+        f"<seq>/{layout.RAW_THERMAL_DIR}) nor a processed root (no <seq>/{layout.PROC_CAM})"
+    )
+
+
+def _warn(message: str, collected: list[str]) -> None:
+    log.warning("extract: %s", message)
+    collected.append(message)
+
+
+def _well_lit_source(
+    root: Path, source: str, names: list[str], params: ExtractParams, warns: list[str]
+) -> tuple[str | None, frozenset[str] | None]:
+    """Where the well-lit subset comes from: ``(source sequence, listed stems)``, or ``None``.
+
+    From the ``extract.well_lit_frames`` list (cut from the varying sequence), else — processed
+    roots only — the subset already there (ours, or upstream's ``..._well_lit`` folder).
+    """
+    if splits.VARYING_SEQ not in names:
+        if params.well_lit_frames is not None:
+            _warn(f"{params.well_lit_frames}: {splits.VARYING_SEQ} not found, no subset", warns)
+        return None, None
+    if params.well_lit_frames is not None:
+        stems = frozenset(read_frame_list(params.well_lit_frames))
+        thermal = layout.RAW_THERMAL_DIR if source == "raw" else Path(layout.PROC_THERMAL_DIR)
+        src_dir = root / splits.VARYING_SEQ / thermal
+        unknown = sorted(stems - {p.stem for p in layout.sorted_frames(src_dir, ".png")})
+        if unknown:
+            raise ValueError(
+                f"{params.well_lit_frames}: {len(unknown)} listed frames are not frames of "
+                f"{src_dir} (first: {unknown[0]})"
+            )
+        return splits.VARYING_SEQ, stems
+    if source == "processed":
+        for candidate in (splits.WELL_LIT_SEQ, splits.UPSTREAM_WELL_LIT_SEQ):
+            if candidate in names:
+                return candidate, None
+    return None, None
+
+
+def _write_splits(
+    out: Path, plan: dict[str, splits.SceneSplit], dropped: set[str], root: Path, min_speed: float
+) -> dict[str, list[str]]:
+    """Write every split file without the ``dropped`` sequences; returns ``{stem: names}``."""
+    files = {
+        stem: [n for n in names if n not in dropped]
+        for stem, names in splits.split_files(plan).items()
+    }
+    for scene in plan:
+        for split in ("train", "val", "test"):
+            if not files[f"{split}_{scene}"]:
+                raise ValueError(
+                    f"{root}: scene type '{scene}' has no {split} sequence left after "
+                    f"subsampling (too few frames pass min_speed {min_speed})"
+                )
+    for stem, names in files.items():
+        write_text(out / f"{stem}.txt", "".join(f"{n}\n" for n in names))
+    return files
+
+
+def extract(raw_root: str | Path, out_dir: str | Path, params: ExtractParams) -> dict[str, Any]:
+    """Run the extract stage: ``raw_root`` (raw or processed ViViD layout) → ``out_dir``.
+
+    Returns:
+        The manifest written to ``<out_dir>/manifest.json``.
+
+    Raises:
+        ValueError: any invalid input (one line naming the file and the cause); ``out_dir`` is
+            then left as it was (absent, or the previous complete output).
+    """
+    root = Path(raw_root)
+    size = (params.height, params.width)
+    source, names = _discover(root)
+    warns: list[str] = []
+    subsets = (splits.WELL_LIT_SEQ, splits.UPSTREAM_WELL_LIT_SEQ)
+    for name in names:
+        if not splits.known_sequence(name) and not (source == "processed" and name in subsets):
+            _warn(f"{root / name}: not a ViViD sequence name, ignored", warns)
+    lit_source, lit_stems = _well_lit_source(root, source, names, params, warns)
+    plan, plan_warns = splits.plan_splits(names, params.protocol, well_lit=lit_source is not None)
+    for w in plan_warns:
+        _warn(w, warns)
+    if not plan:
+        raise ValueError(f"{root}: no ViViD sequences found (expected e.g. indoor_robust_global)")
+
+    K = raw.read_calibration(root) if source == "raw" else None
+    job = partial(
+        SequenceJob,
+        source,
+        root,
+        height=params.height,
+        width=params.width,
+        min_speed=params.min_speed,
+        K=K,
+    )
+    wanted = [n for s in plan.values() for n in s.sequences() if n != splits.WELL_LIT_SEQ]
+    jobs = [job(name=n, out_name=n) for n in wanted]
+    if lit_source is not None:
+        jobs.append(job(name=lit_source, out_name=splits.WELL_LIT_SEQ, only_stems=lit_stems))
+
+    with atomic_dir(Path(out_dir)) as tmp:
+        stats = _run_jobs(jobs, tmp, params.workers)
+        dropped = {n for n, s in stats.items() if s["kept_frames"] < MIN_KEPT_FRAMES}
+        for name in sorted(dropped):
+            kept, total = stats[name]["kept_frames"], stats[name]["source_frames"]
+            _warn(
+                f"sequence '{name}': {kept} of {total} frames kept (min_speed "
+                f"{params.min_speed}), fewer than {MIN_KEPT_FRAMES}; skipped",
+                warns,
+            )
+        files = _write_splits(tmp, plan, dropped, root, params.min_speed)
+        manifest = {
+            "format": MANIFEST_FORMAT,
+            "source": {"root": str(raw_root), "layout": source},
+            # Without workers: the output does not depend on it.
+            "params": {k: v for k, v in to_dict(params).items() if k != "workers"},
+            "size": list(size),
+            "sequences": {n: s for n, s in sorted(stats.items()) if n not in dropped},
+            "dropped": sorted(dropped),
+            "splits": files,
+            "warnings": warns,
+        }
+        write_json(tmp / MANIFEST, manifest)
+    return manifest

@@ -1,0 +1,236 @@
+"""Validated readers of the dataset's files (shared by the raw and the processed readers).
+
+Every reader raises ``ValueError`` with one line naming the file and the cause, so that a stage
+wrapped in :func:`thermodepth.stage.run_stage` exits with that line and nothing else.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+# Every PNG ends with an empty IEND chunk (length 0, type "IEND", CRC); a file cut short anywhere
+# loses it, even where the decoder would still return a partial image.
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
+
+
+def read_thermal_png(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a raw thermal frame: a one-channel 16-bit PNG → uint16 ``[H, W]``.
+
+    Args:
+        path: the PNG file.
+        shape: expected ``(H, W)``; ``None`` accepts any size.
+
+    Raises:
+        ValueError: unreadable, truncated or corrupt file; 8-bit or multi-channel image (a
+            normalized/colour-mapped frame: the method needs the raw 16-bit counts); wrong shape.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read thermal frame ({err.strerror})") from None
+    if not data.startswith(_PNG_SIGNATURE):
+        raise ValueError(f"{path}: not a PNG file (corrupt thermal frame)")
+    if not data.endswith(_PNG_IEND):
+        raise ValueError(f"{path}: truncated PNG (no IEND chunk at the end)")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ValueError(f"{path}: corrupt PNG (decoder failed)")
+    if image.ndim == 3 and image.shape[2] > 1:
+        raise ValueError(
+            f"{path}: {image.shape[2]}-channel {image.dtype} image; this looks like a normalized "
+            "or colour-mapped frame, but the method needs raw one-channel 16-bit thermal counts"
+        )
+    if image.ndim == 3:
+        image = image[:, :, 0]
+    if image.dtype != np.uint16:
+        raise ValueError(
+            f"{path}: {image.dtype} image ({8 * image.dtype.itemsize}-bit); this looks like a "
+            "normalized frame, but the method needs raw 16-bit thermal counts"
+        )
+    if shape is not None and image.shape != tuple(shape):
+        raise ValueError(f"{path}: thermal frame has shape {image.shape}, expected {tuple(shape)}")
+    return image
+
+
+def read_depth_npy(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a GT depth map: ``.npy`` of z-depth in metres → float32 ``[H, W]`` (0 = invalid).
+
+    Raises:
+        ValueError: missing/unreadable file, not a 2-D float array, wrong shape, NaN/inf or
+            negative values.
+    """
+    path = Path(path)
+    try:
+        depth = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: depth file not found") from None
+    except (OSError, ValueError, EOFError) as err:
+        raise ValueError(f"{path}: cannot read depth .npy ({err})") from None
+    if not isinstance(depth, np.ndarray) or not np.issubdtype(depth.dtype, np.floating):
+        raise ValueError(f"{path}: depth must be a float array, got dtype {depth.dtype}")
+    if depth.ndim == 3 and depth.shape[-1] == 1:
+        depth = depth[..., 0]
+    if depth.ndim != 2:
+        raise ValueError(f"{path}: depth must be [H, W], got shape {depth.shape}")
+    if shape is not None and depth.shape != tuple(shape):
+        raise ValueError(f"{path}: depth has shape {depth.shape}, expected {tuple(shape)}")
+    finite = np.isfinite(depth)
+    if not finite.all():
+        n_nan = int(np.isnan(depth).sum())
+        n_inf = int((~finite).sum()) - n_nan
+        raise ValueError(f"{path}: depth has {n_nan} NaN and {n_inf} inf values")
+    if (depth < 0).any():
+        raise ValueError(
+            f"{path}: depth has {int((depth < 0).sum())} negative values (0 marks no measurement)"
+        )
+    return depth.astype(np.float32, copy=False)
+
+
+def read_table(path: str | Path, columns: int, what: str) -> np.ndarray:
+    """Read a whitespace-separated numeric text table → float64 ``[N, columns]``.
+
+    A one-column table may be a single line of N values or N lines of one value.
+
+    Raises:
+        ValueError: missing file, non-numeric entry, ragged rows, wrong column count, NaN/inf.
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except FileNotFoundError:
+        raise ValueError(f"{path}: {what} file not found") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: cannot read {what} file ({err})") from None
+    rows: list[list[float]] = []
+    for lineno, line in enumerate(lines, start=1):
+        fields = line.replace(",", " ").split()
+        if not fields:
+            continue
+        try:
+            rows.append([float(x) for x in fields])
+        except ValueError:
+            raise ValueError(f"{path}: line {lineno}: non-numeric {what} entry") from None
+    if columns == 1 and len(rows) == 1:
+        rows = [[v] for v in rows[0]]
+    for lineno, row in enumerate(rows, start=1):
+        if len(row) != columns:
+            raise ValueError(
+                f"{path}: {what} row {lineno} has {len(row)} columns, expected {columns}"
+            )
+    table = np.asarray(rows, dtype=np.float64).reshape(len(rows), columns)
+    if not np.isfinite(table).all():
+        raise ValueError(f"{path}: {what} file has NaN or inf values")
+    return table
+
+
+def read_poses(path: str | Path, min_rows: int) -> np.ndarray:
+    """Read camera-to-world poses (rows of 12 = a flattened 3×4 ``[R|t]``) → float64 ``[N, 3, 4]``.
+
+    Args:
+        path: the poses text file.
+        min_rows: the number of frames the rows must cover (row ``i`` = ``i``-th sorted frame).
+
+    Raises:
+        ValueError: wrong column count, fewer rows than ``min_rows``, or a rotation block that is
+            not a rotation (columns in the wrong order, a 4×4 file flattened, ...).
+    """
+    table = read_table(path, 12, "poses")
+    if len(table) < min_rows:
+        raise ValueError(f"{path}: {len(table)} pose rows for {min_rows} frames")
+    poses = table.reshape(-1, 3, 4)
+    rot = poses[:, :, :3]
+    # 1e-3: poses are stored with ~7 significant digits; a wrong layout is off by O(1).
+    err = np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max(axis=(1, 2))
+    bad = np.flatnonzero(err > 1e-3)
+    if bad.size:
+        raise ValueError(
+            f"{path}: row {bad[0] + 1}: the 3x3 block is not a rotation (|R^T R - I| = "
+            f"{err[bad[0]]:.3g}); expected rows of a flattened camera-to-world [R|t]"
+        )
+    return poses
+
+
+def check_intrinsics(K: np.ndarray, source: str) -> np.ndarray:
+    """Validate a pinhole matrix ``K [3, 3]`` (fx, fy > 0, last row ``[0, 0, 1]``) → float64."""
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"{source}: intrinsics must be 3x3, got shape {K.shape}")
+    if not np.isfinite(K).all():
+        raise ValueError(f"{source}: intrinsics have NaN or inf values")
+    if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0 or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(
+            f"{source}: not a pinhole intrinsics matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
+            f"with fx, fy > 0: {K.tolist()}"
+        )
+    return K
+
+
+def read_intrinsics_txt(path: str | Path) -> np.ndarray:
+    """Read a 3×3 intrinsics text file (processed ``cam_T.txt``) → float64 ``[3, 3]``."""
+    table = read_table(path, 3, "intrinsics")
+    if table.shape != (3, 3):
+        raise ValueError(f"{path}: intrinsics must have 3 rows of 3 values, got {len(table)} rows")
+    return check_intrinsics(table, str(path))
+
+
+def read_calibration_K(path: str | Path, key: str) -> np.ndarray:
+    """Read the 3×3 intrinsics ``key`` from a ViViD calibration file → float64 ``[3, 3]``.
+
+    Accepted forms of the entry: a YAML list of 9 numbers or of 3 rows of 3, a string of 9
+    whitespace-separated numbers, or an OpenCV matrix (``rows``, ``cols``, ``data``). Files that
+    are not plain YAML (ViViD's ``key: v1 v2 ...`` lines, OpenCV's ``%YAML:1.0`` header) are
+    read line by line, the way the upstream loader (pykitti's ``read_calib_file``) reads them.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ValueError(f"{path}: calibration file not found") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: cannot read calibration file ({err})") from None
+    data = _parse_calibration(text)
+    if key not in data:
+        raise ValueError(f"{path}: malformed calibration: no '{key}' entry")
+    value = data[key]
+    if isinstance(value, dict) and "data" in value:  # OpenCV FileStorage matrix
+        value = value["data"]
+    if isinstance(value, str):
+        value = value.replace(",", " ").replace("[", " ").replace("]", " ").split()
+    try:
+        flat = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: malformed calibration: '{key}' is not numeric") from None
+    if flat.size != 9:
+        raise ValueError(
+            f"{path}: malformed calibration: '{key}' has {flat.size} values, expected 9 (3x3)"
+        )
+    try:
+        return check_intrinsics(flat.reshape(3, 3), f"{path}: malformed calibration: '{key}'")
+    except ValueError as err:
+        raise ValueError(str(err)) from None
+
+
+def _parse_calibration(text: str) -> dict[str, object]:
+    """Calibration text → mapping: plain YAML, then OpenCV YAML, then ``key: value`` lines."""
+    # OpenCV FileStorage: a "%YAML:1.0" directive and "!!opencv-matrix" tags PyYAML rejects.
+    opencv = "\n".join(ln for ln in text.splitlines() if not ln.startswith("%"))
+    opencv = opencv.replace("!!opencv-matrix", "")
+    for candidate in (text, opencv):
+        try:
+            data = yaml.safe_load(candidate)
+        except yaml.YAMLError:
+            continue
+        if isinstance(data, dict):
+            return data
+    out: dict[str, object] = {}
+    for line in text.splitlines():
+        if ":" in line:
+            key, value = line.split(":", 1)
+            out[key.strip()] = value.strip()
+    return out

@@ -1,0 +1,166 @@
+"""Shared test fixtures: tiny datasets in the raw ViViD and the processed layouts.
+
+Import the builders directly (``from conftest import make_raw_vivid``) or use the fixtures.
+Everything is deterministic and small (default 6 frames of 24×32 per sequence).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from thermodepth.data import layout
+
+# A minimal complete dataset: per scene type one training, one test, one validation-only sequence.
+SMALL_SEQUENCES: tuple[str, ...] = (
+    "indoor_robust_global",
+    "indoor_robust_dark",
+    "indoor_val1",
+    "outdoor_robust_day1",
+    "outdoor_robust_night1",
+    "outdoor_val1",
+)
+
+
+def default_K(h: int, w: int) -> np.ndarray:
+    """Intrinsics used by the fixtures: focal = width, principal point at the image centre."""
+    return np.array([[float(w), 0.0, (w - 1) / 2], [0.0, float(w), (h - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def fixture_poses(n: int, seed: int = 0) -> np.ndarray:
+    """``[n, 3, 4]`` camera-to-world poses: a slow yaw and forward motion (0.1 m per frame)."""
+    rng = np.random.default_rng(seed)
+    yaw0 = rng.uniform(-1.0, 1.0)
+    poses = np.zeros((n, 3, 4))
+    for i in range(n):
+        a = yaw0 + 0.02 * i
+        c, s = np.cos(a), np.sin(a)
+        poses[i, :, :3] = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
+        poses[i, :, 3] = [0.01 * i, 0.0, 0.1 * i]
+    return poses
+
+
+def fixture_thermal(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
+    """uint16 ``[h, w]`` raw-looking counts: a smooth gradient plus noise around 8000 (14-bit)."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    base = 8000 + 400 * np.sin(xx / 3.0) + 30 * yy + rng.normal(0, 20, (h, w))
+    return np.clip(np.rint(base), 0, layout.RAW_MAX - 1).astype(np.uint16)
+
+
+def fixture_depth(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
+    """float32 ``[h, w]`` depth in [1, 10] m with ~15% invalid (0) pixels."""
+    depth = rng.uniform(1.0, 10.0, (h, w)).astype(np.float32)
+    depth[rng.random((h, w)) < 0.15] = 0.0
+    return depth
+
+
+def write_calibration(root: Path, K: np.ndarray) -> Path:
+    """ViViD-style ``calib_ther_to_rgb.yaml``: ``K_Thermal: k11 k12 ... k33`` (pykitti form)."""
+    path = root / layout.RAW_CALIB
+    path.parent.mkdir(parents=True, exist_ok=True)
+    values = " ".join(f"{v:.9e}" for v in np.asarray(K, dtype=np.float64).reshape(-1))
+    path.write_text(f"{layout.RAW_CALIB_KEY}: {values}\nR: 1 0 0 0 1 0 0 0 1\nT: 0 0 0\n")
+    return path
+
+
+def make_raw_vivid(
+    root: str | Path,
+    sequences: Sequence[str] = SMALL_SEQUENCES,
+    n_frames: int = 6,
+    h: int = 24,
+    w: int = 32,
+    speeds: Sequence[float] | Mapping[str, Sequence[float]] | None = None,
+    K: np.ndarray | None = None,
+    seed: int = 0,
+) -> Path:
+    """Write a tiny dataset in the raw ViViD layout under ``root``; returns ``root``.
+
+    Args:
+        sequences: sequence names (ViViD names, ``<scene>_val<k>``, or anything else).
+        n_frames: frames per sequence (stems ``000001`` ... ``n_frames``).
+        h, w: raw thermal size.
+        speeds: per-frame speeds (one list for all sequences, or per sequence name); default 0.2
+            for every frame, so that every frame passes the default ``min_speed`` 0.15.
+        K: 3×3 raw intrinsics (default :func:`default_K`).
+    """
+    root = Path(root)
+    write_calibration(root, default_K(h, w) if K is None else K)
+    for k, name in enumerate(sequences):
+        rng = np.random.default_rng(seed * 1000 + k)
+        seq = root / name
+        (seq / layout.RAW_THERMAL_DIR).mkdir(parents=True)
+        (seq / layout.RAW_DEPTH_DIR).mkdir(parents=True)
+        for i in range(1, n_frames + 1):
+            stem = layout.frame_name(i)
+            cv2.imwrite(
+                str(seq / layout.RAW_THERMAL_DIR / f"{stem}.png"), fixture_thermal(h, w, rng)
+            )
+            np.save(seq / layout.RAW_DEPTH_DIR / f"{stem}.npy", fixture_depth(h, w, rng))
+        np.savetxt(seq / layout.RAW_POSES, fixture_poses(n_frames, seed + k).reshape(-1, 12))
+        if speeds is None:
+            v = [0.2] * n_frames
+        elif isinstance(speeds, Mapping):
+            v = list(speeds.get(name, [0.2] * n_frames))
+        else:
+            v = list(speeds)
+        np.savetxt(seq / layout.RAW_VELOCITY, np.asarray(v, dtype=np.float64))
+    return root
+
+
+def make_processed_vivid(
+    root: str | Path,
+    sequences: Sequence[str] = SMALL_SEQUENCES,
+    n_frames: int = 6,
+    h: int = 24,
+    w: int = 32,
+    out_hw: tuple[int, int] | None = None,
+    protocol: str = "default",
+) -> Path:
+    """A tiny processed root made the real way: :func:`make_raw_vivid` + the extract stage.
+
+    Writes ``<root>/raw`` and ``<root>/processed``; returns the processed root. Every frame is
+    kept (speed 0.2 > 0.15); ``out_hw`` defaults to the raw size.
+    """
+    from thermodepth.data.extract import extract
+    from thermodepth.params import ExtractParams
+
+    root = Path(root)
+    raw_root = make_raw_vivid(root / "raw", sequences=sequences, n_frames=n_frames, h=h, w=w)
+    oh, ow = out_hw or (h, w)
+    params = ExtractParams(
+        raw_root=str(raw_root),
+        height=oh,
+        width=ow,
+        min_speed=0.15,
+        protocol=protocol,  # type: ignore[arg-type]
+        well_lit_frames=None,
+        workers=1,
+    )
+    extract(raw_root, root / "processed", params)
+    return root / "processed"
+
+
+@pytest.fixture
+def raw_vivid(tmp_path: Path) -> Callable[..., Path]:
+    """Factory: ``raw_vivid(**kw)`` → :func:`make_raw_vivid` under a fresh ``tmp_path`` folder."""
+    counter = iter(range(1_000_000))
+
+    def build(**kwargs: object) -> Path:
+        return make_raw_vivid(tmp_path / f"raw{next(counter)}", **kwargs)  # type: ignore[arg-type]
+
+    return build
+
+
+@pytest.fixture
+def processed_vivid(tmp_path: Path) -> Callable[..., Path]:
+    """Factory: ``processed_vivid(**kw)`` → :func:`make_processed_vivid` under ``tmp_path``."""
+    counter = iter(range(1_000_000))
+
+    def build(**kwargs: object) -> Path:
+        return make_processed_vivid(tmp_path / f"vivid{next(counter)}", **kwargs)  # type: ignore[arg-type]
+
+    return build
