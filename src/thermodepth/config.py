@@ -151,3 +151,18 @@ def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[key] = v
     return out
+
+
+def apply_overlay(base: Mapping[str, Any], overlay: Mapping[str, Any], prefix: str = "") -> dict:
+    """Recursively replace values of ``base`` by those of ``overlay`` (a profile such as
+    ``profiles/paper.yaml``). Overlay keys must exist in ``base``: a typo is an error."""
+    out = dict(base)
+    for key, value in overlay.items():
+        dotted = f"{prefix}.{key}" if prefix else str(key)
+        if key not in base:
+            raise ParamsError(f"overlay: {dotted}: unknown key")
+        if isinstance(value, Mapping) and isinstance(base[key], Mapping):
+            out[key] = apply_overlay(base[key], value, dotted)
+        else:
+            out[key] = value
+    return out

@@ -1,0 +1,113 @@
+"""End-to-end: the real DVC pipeline on a tiny synthetic profile in a temp copy of the project.
+
+Proves that `dvc repro` runs every stage, that a second repro is a no-op, and that editing a
+hyperparameter marks exactly the stages that depend on it as changed (partial recomputation).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from thermodepth.config import apply_overlay
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+pytestmark = pytest.mark.slow
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PATH"] = f"{BIN}{os.pathsep}{env.get('PATH', '')}"
+    env["MLFLOW_DISABLE_TELEMETRY"] = "true"
+    env["DVC_NO_ANALYTICS"] = "1"
+    env.pop("MLFLOW_TRACKING_URI", None)
+    return env
+
+
+def _dvc(project: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
+    proc = subprocess.run(
+        [str(BIN / "dvc"), *args], cwd=project, env=_env(), capture_output=True, text=True
+    )
+    if check and proc.returncode != 0:
+        raise AssertionError(f"dvc {' '.join(args)} failed:\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def _changed_stages(project: Path) -> set[str]:
+    out = _dvc(project, "status", "--json").stdout.strip()
+    return set(json.loads(out or "{}"))
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    dst = tmp_path_factory.mktemp("project")
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    for folder in ("pipeline", "src", "profiles"):
+        shutil.copytree(ROOT / folder, dst / folder, ignore=ignore)
+    shutil.copy(ROOT / "dvc.yaml", dst / "dvc.yaml")
+    base = yaml.safe_load((ROOT / "params.yaml").read_text())
+    tiny = yaml.safe_load((ROOT / "profiles" / "tiny.yaml").read_text())
+    (dst / "params.yaml").write_text(yaml.safe_dump(apply_overlay(base, tiny), sort_keys=False))
+    _dvc(dst, "init", "--no-scm", "-q")
+    _dvc(dst, "config", "core.analytics", "false")
+    proc = _dvc(dst, "repro", check=False)
+    if proc.returncode != 0:
+        raise AssertionError(f"dvc repro failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
+    return dst
+
+
+def test_repro_produces_metrics_and_tables(project: Path) -> None:
+    for scene in ("indoor", "outdoor"):
+        for kind in ("train", "depth", "pose"):
+            path = project / "metrics" / f"{kind}_{scene}.json"
+            assert path.is_file(), f"missing {path.name}"
+            assert json.loads(path.read_text()), f"{path.name} is empty"
+    assert (project / "docs" / "results.md").is_file()
+    assert (project / "mlflow.db").is_file()
+
+
+def test_second_repro_is_a_noop(project: Path) -> None:
+    assert _changed_stages(project) == set()
+    out = _dvc(project, "repro").stdout
+    assert "Running stage" not in out, out
+
+
+def _edit(project: Path, dotted: str, value: object) -> object:
+    path = project / "params.yaml"
+    data = yaml.safe_load(path.read_text())
+    node = data
+    *parents, last = dotted.split(".")
+    for part in parents:
+        node = node[part]
+    old = node[last]
+    node[last] = value
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return old
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "expected"),
+    [
+        ("train.lr", 3.0e-4, {"train@indoor", "train@outdoor"}),
+        ("mapping.n_bins", 20, {"map@indoor", "map@outdoor"}),
+        ("eval.pose_snippet", 3, {"eval_pose@indoor", "eval_pose@outdoor"}),
+        ("synth.seed", 123, {"synthesize"}),
+    ],
+)
+def test_param_edit_changes_only_dependent_stages(
+    project: Path, key: str, value: object, expected: set[str]
+) -> None:
+    old = _edit(project, key, value)
+    try:
+        assert _changed_stages(project) == expected
+    finally:
+        _edit(project, key, old)
+    assert _changed_stages(project) == set()
