@@ -1,0 +1,111 @@
+"""Write synthetic sequences in the raw ViViD layout (:mod:`thermodepth.data.layout`).
+
+The whole dataset is written into a temporary folder beside ``out_root`` and renamed onto it at
+the end (:func:`thermodepth.fileio.atomic_dir`): an interrupted run leaves the previous dataset
+or none. Sequences render in parallel processes; each derives its randomness from
+``(synth.seed, name)`` only, so the bytes do not depend on the number of workers or the order.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+from tqdm import tqdm
+
+from thermodepth.data import layout
+from thermodepth.fileio import atomic_dir
+from thermodepth.params import SynthParams
+from thermodepth.synth.render import iter_frames, plan_sequence
+from thermodepth.synth.sequences import default_sequence_names, parse_sequence
+
+
+@dataclass(frozen=True)
+class SequenceReport:
+    """What writing one sequence produced (for the stage log)."""
+
+    name: str
+    frames: int
+    seconds: float
+    scene: dict[str, int]
+
+
+def write_calibration(root: Path, K: np.ndarray) -> None:
+    """``calibration/calib_ther_to_rgb.yaml`` with ``K_Thermal`` (3×3 list of lists)."""
+    path = root / layout.RAW_CALIB
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {layout.RAW_CALIB_KEY: [[float(x) for x in row] for row in np.asarray(K)]}
+    path.write_text(
+        "# Synthetic thermal camera intrinsics at the rendered resolution (thermodepth.synth)\n"
+        + yaml.safe_dump(doc, default_flow_style=None, sort_keys=False)
+    )
+
+
+def write_sequence(root: Path, name: str, params: SynthParams) -> SequenceReport:
+    """Render sequence ``name`` and write it under ``root/<name>`` (raw ViViD layout)."""
+    start = time.perf_counter()
+    plan = plan_sequence(name, params)
+    seq = root / name
+    thermal, depth = seq / layout.RAW_THERMAL_DIR, seq / layout.RAW_DEPTH_DIR
+    thermal.mkdir(parents=True)
+    depth.mkdir(parents=True)
+    for i, (raw, d, _) in enumerate(iter_frames(plan)):
+        stem = layout.frame_name(i + 1)
+        if not cv2.imwrite(str(thermal / f"{stem}.png"), raw):
+            raise OSError(f"{thermal / stem}.png: could not write the PNG")
+        np.save(depth / f"{stem}.npy", d)
+    np.savetxt(seq / layout.RAW_POSES, plan.poses.reshape(-1, 12), fmt="%.9f")
+    np.savetxt(seq / layout.RAW_VELOCITY, plan.speeds, fmt="%.6f")
+    return SequenceReport(name, plan.times.size, time.perf_counter() - start, plan.scene.summary())
+
+
+def _init_worker() -> None:
+    # One thread per process: the pool already uses every core we are given.
+    cv2.setNumThreads(1)
+
+
+def write_dataset(
+    out_root: str | Path, params: SynthParams, names: list[str] | None = None
+) -> list[SequenceReport]:
+    """Render the synthetic dataset into ``out_root`` in the raw ViViD layout, atomically.
+
+    Args:
+        out_root: the raw root (replaced whole on success).
+        params: the ``synth`` section.
+        names: sequences to write (default: :func:`default_sequence_names`).
+
+    Returns:
+        One :class:`SequenceReport` per sequence, in ``names`` order.
+
+    Raises:
+        ValueError: an unknown sequence name (checked before anything is rendered).
+    """
+    names = default_sequence_names(params.num_val_sequences) if names is None else list(names)
+    for name in names:
+        parse_sequence(name)  # fail on a bad name before any rendering
+    if len(set(names)) != len(names):
+        raise ValueError("write_dataset: duplicate sequence names")
+    h, w = params.height, params.width
+    with atomic_dir(out_root) as tmp:
+        write_calibration(tmp, plan_sequence(names[0], params, 1).K if names else np.eye(3))
+        reports: dict[str, SequenceReport] = {}
+        bar = tqdm(total=len(names), desc=f"synthesize {h}x{w}", unit="seq")
+        if params.workers == 1 or len(names) <= 1:
+            for name in names:
+                reports[name] = write_sequence(tmp, name, params)
+                bar.update()
+        else:
+            with ProcessPoolExecutor(
+                max_workers=min(params.workers, len(names)), initializer=_init_worker
+            ) as pool:
+                futures = {pool.submit(write_sequence, tmp, n, params): n for n in names}
+                for fut in as_completed(futures):
+                    reports[futures[fut]] = fut.result()
+                    bar.update()
+        bar.close()
+    return [reports[n] for n in names]

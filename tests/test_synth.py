@@ -1,0 +1,412 @@
+"""Synthetic raw-thermal source: geometry/pose/intrinsics conventions via an independent warp,
+the paper's raw-vs-normalized phenomena, determinism, parameter errors and the raw layout."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from thermodepth.config import ParamsError, from_mapping, to_dict
+from thermodepth.data import layout
+from thermodepth.data.extract import select_frames
+from thermodepth.params import SynthParams, load_params
+from thermodepth.synth import (
+    default_sequence_names,
+    parse_sequence,
+    plan_sequence,
+    render_sequence,
+    write_dataset,
+)
+from thermodepth.synth.radiometry import (
+    counts_to_temperature,
+    response_slope,
+    temperature_to_counts,
+)
+from thermodepth.synth.sensor import expose
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def small(**overrides: object) -> SynthParams:
+    """Default params at a small size (fast), with overrides."""
+    base = dict(
+        seed=0,
+        height=64,
+        width=80,
+        frames_per_sequence={"indoor": 12, "outdoor": 12},
+        fps=10.0,
+        num_val_sequences=1,
+        netd=0.05,
+        blur_sigma=0.7,
+        depth_range={"indoor": 20.0, "outdoor": 100.0},
+        workers=1,
+    )
+    base.update(overrides)
+    return SynthParams(**base)  # type: ignore[arg-type]
+
+
+# --- independent numpy warp (the check of depth, pose and K conventions) ------------------------
+
+
+def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
+    a, b = u - u0, v - v0
+    f = img.astype(np.float64)
+    return (
+        f[v0, u0] * (1 - a) * (1 - b)
+        + f[v0, u0 + 1] * a * (1 - b)
+        + f[v0 + 1, u0] * (1 - a) * b
+        + f[v0 + 1, u0 + 1] * a * b
+    )
+
+
+def warp_to_target(
+    tgt_depth: np.ndarray,
+    ref_img: np.ndarray,
+    ref_depth: np.ndarray,
+    ref_T_tgt: np.ndarray,
+    K: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Sample ``ref_img`` at the projection of every target pixel:
+    ``(values [H, W], valid [H, W], fraction of smooth in-view pixels whose depth agrees)``.
+
+    Valid: GT depth present, lands inside the reference image, not occluded there (the
+    reference GT depth agrees with the projected depth), away from depth discontinuities.
+    """
+    h, w = tgt_depth.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T
+    pts = rays * tgt_depth[..., None]  # z-depth times a ray with z = 1
+    ref_pts = pts @ ref_T_tgt[:3, :3].T + ref_T_tgt[:3, 3]
+    z = ref_pts[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pu = K[0, 0] * ref_pts[..., 0] / z + K[0, 2]
+        pv = K[1, 1] * ref_pts[..., 1] / z + K[1, 2]
+    inside = (tgt_depth > 0) & (z > 0.1) & (pu >= 1) & (pu < w - 2) & (pv >= 1) & (pv < h - 2)
+    pu_s, pv_s = np.where(inside, pu, 1.0), np.where(inside, pv, 1.0)
+    # Inverse depth is affine on planes, so its bilinear interpolation is exact there.
+    ref_inv = _bilinear(np.where(ref_depth > 0, 1.0 / np.maximum(ref_depth, 1e-6), 0.0), pu_s, pv_s)
+    visible = inside & (np.abs(ref_inv * z - 1.0) < 0.01)
+
+    def smooth(d: np.ndarray) -> np.ndarray:
+        # No depth edge within 2 px: inverse depth is affine in (u, v) on a plane, so its second
+        # differences vanish there and are large at occlusion boundaries and creases.
+        inv = np.where(d > 0, 1.0 / np.maximum(d, 1e-6), 0.0).astype(np.float32)
+        lap = np.abs(cv2.Laplacian(inv, cv2.CV_32F, ksize=1))
+        edge = (lap > 0.02 * np.maximum(inv, 1e-3)) | (d <= 0)
+        return cv2.dilate(edge.astype(np.uint8), np.ones((5, 5), np.uint8)) == 0
+
+    ok = smooth(ref_depth)[np.rint(pv_s).astype(int), np.rint(pu_s).astype(int)]
+    valid = visible & smooth(tgt_depth) & ok
+    # GT depth consistency: where both views see smooth surfaces, the reference GT depth must
+    # equal the projected target depth (few pixels are occluded between nearby frames).
+    smooth_inside = inside & smooth(tgt_depth) & ok
+    consistent = float(np.sum(valid)) / max(float(np.sum(smooth_inside)), 1.0)
+    return np.where(valid, _bilinear(ref_img, pu_s, pv_s), 0.0), valid, consistent
+
+
+def relative(poses: np.ndarray, tgt: int, ref: int) -> np.ndarray:
+    """``ref_T_tgt = inv(world_T_ref) @ world_T_tgt`` (docs/architecture.md)."""
+
+    def h(p: np.ndarray) -> np.ndarray:
+        return np.vstack([p, [0, 0, 0, 1]])
+
+    return np.linalg.inv(h(poses[ref])) @ h(poses[tgt])
+
+
+@pytest.mark.parametrize(
+    ("name", "gap"),
+    # Indoor: 3 frames of shaky handheld motion (~7 cm, ~7°); outdoor: one frame (~0.8 m).
+    [("indoor_unstable_global", 3), ("outdoor_robust_night1", 1), ("outdoor_robust_day2", 1)],
+)
+def test_gt_warp_reproduces_frames_at_noise_level(name: str, gap: int) -> None:
+    params = small(height=96, width=120)
+    seq = render_sequence(name, params, num_frames=4)
+    sensor = plan_sequence(name, params, 4).sensor
+    tgt, ref = 0, gap
+    warped, valid, consistent = warp_to_target(
+        seq.depth[tgt], seq.frames[ref], seq.depth[ref], relative(seq.poses, tgt, ref), seq.K
+    )
+    assert valid.mean() > 0.2, "too few pixels to judge the warp"
+    assert consistent > 0.95  # GT depth of both frames agrees under the GT relative pose
+    res = np.abs(warped - seq.frames[tgt].astype(np.float64))[valid]
+    # Two independent frames' worth of temporal noise and (moved) fixed pattern: the
+    # noise floor of a perfect warp. |N(0, s)| has median 0.674 s.
+    floor = np.sqrt(2 * (sensor.noise_std**2 + float(np.var(sensor.offset))))
+    assert np.median(res) < 1.2 * 0.674 * floor
+    # The same check with a wrong pose (the target's own) must fail clearly.
+    wrong, valid_w, _ = warp_to_target(
+        seq.depth[tgt], seq.frames[ref], seq.depth[ref], np.eye(4), seq.K
+    )
+    res_w = np.abs(wrong - seq.frames[tgt].astype(np.float64))[valid_w & valid]
+    assert np.median(res_w) > 2.0 * np.median(res)
+
+
+def test_depth_is_z_depth_of_a_known_plane() -> None:
+    # Indoor rooms are boxes: the floor is the plane y = 0 (world, y down). With the camera at
+    # height h, a floor pixel's z-depth is h / y_ray in camera coordinates for a level camera;
+    # in general, back-projected floor pixels must land on y = 0 in the world.
+    seq = render_sequence("indoor_robust_local", small(), num_frames=2)
+    K, pose, depth = seq.K, seq.poses[0], seq.depth[0]
+    h, w = depth.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T
+    world = (rays * depth[..., None]) @ pose[:, :3].T + pose[:, 3]
+    floor_rows = world[-3:, w // 3 : 2 * w // 3]  # bottom rows, central columns: the floor
+    assert np.allclose(floor_rows[..., 1], 0.0, atol=2e-3)
+    assert np.all(depth[-3:] > 0)
+
+
+# --- the paper's phenomena --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("name", "gap"), [("indoor_aggresive_global", 5), ("outdoor_robust_night2", 3)]
+)
+def test_per_frame_normalization_breaks_consistency_raw_keeps_it(name: str, gap: int) -> None:
+    seq = render_sequence(name, small(height=96, width=120), num_frames=40)
+    span = np.ptp(seq.frames.reshape(len(seq.frames), -1).astype(np.float64), axis=1)
+    change = np.abs(np.log(span[gap:] / span[:-gap]))
+    t = int(np.argmax(change))
+    # A hot object enters or leaves: the per-frame range changes by a third or more.
+    assert np.exp(change[t]) > 1.3
+    warped, valid, _ = warp_to_target(
+        seq.depth[t],
+        seq.frames[t + gap],
+        seq.depth[t + gap],
+        relative(seq.poses, t, t + gap),
+        seq.K,
+    )
+    assert valid.mean() > 0.1
+    a, b = seq.frames[t].astype(np.float64), seq.frames[t + gap].astype(np.float64)
+    # Raw, on one fixed scale for both frames (the pair's joint range) vs per-frame min–max.
+    lo, hi = min(a.min(), b.min()), max(a.max(), b.max())
+    raw_change = np.abs(warped - a)[valid] / (hi - lo)
+    norm_a = (a - a.min()) / np.ptp(a)
+    norm_warped = (warped - b.min()) / np.ptp(b)
+    norm_change = np.abs(norm_warped - norm_a)[valid]
+    assert np.median(norm_change) > 5 * np.median(raw_change)
+
+
+@pytest.mark.parametrize("name", ["indoor_robust_varying", "outdoor_robust_night1"])
+def test_raw_histogram_is_sparse(name: str) -> None:
+    seq = render_sequence(name, small(height=96, width=120), num_frames=20)
+    # Frames that see a hot object (a wide range): most pixels sit in a small part of the
+    # range and few pixels spread over most of it (paper, Sec. III-B, Fig. 3 (d)).
+    frames = [f.astype(np.float64).ravel() for f in seq.frames]
+    wide = [f for f in frames if np.ptp(f) > 1000]
+    assert len(wide) >= len(frames) // 2
+    for f in wide:
+        hist, _ = np.histogram(f, bins=100, range=(f.min(), f.max()))
+        # The fullest bins, taken until they hold 90 % of the pixels, cover < 20 % of the
+        # range; the other 10 % of the pixels spread over the remaining > 80 %.
+        fullest = np.cumsum(np.sort(hist)[::-1])
+        assert np.searchsorted(fullest, 0.9 * f.size) + 1 <= 20
+        # ... and most of TCTR's 30 bins are (near) empty: a sparse, gappy histogram.
+        hist30, _ = np.histogram(f, bins=30, range=(f.min(), f.max()))
+        assert np.sum(hist30 < 0.002 * f.size) >= 10
+
+
+def test_scene_within_few_kelvin_of_ambient_with_hot_and_cold_objects() -> None:
+    seq = render_sequence("indoor_robust_global", small(), num_frames=6)
+    dev = seq.temperature - seq.ambient
+    assert np.median(np.abs(dev)) < 2.0
+    assert np.max(dev) > 20.0  # lamps, radiators
+    labels = seq.scene.summary()
+    assert {"lamp", "radiator"} & set(labels)
+    night = render_sequence("outdoor_robust_night1", small(), num_frames=2)
+    sky = night.depth == 0
+    assert np.all(night.temperature[sky & (np.arange(64)[None, :, None] < 10)] < night.ambient - 5)
+
+
+def test_radiometry_roundtrip_and_slope() -> None:
+    t = np.linspace(240.0, 380.0, 50)
+    assert np.allclose(counts_to_temperature(temperature_to_counts(t)), t, atol=1e-9)
+    eps = 1e-4
+    numeric = (temperature_to_counts(t + eps) - temperature_to_counts(t - eps)) / (2 * eps)
+    assert np.allclose(response_slope(t), numeric, rtol=1e-6)
+    assert temperature_to_counts(400.0) < layout.RAW_MAX  # 14-bit range holds hot lamps
+    assert np.all(np.diff(response_slope(t)) > 0)  # Planck: hotter → more counts per kelvin
+
+
+def test_temporal_noise_is_netd_and_fixed_pattern_is_fixed() -> None:
+    plan = plan_sequence("indoor_robust_local", small(height=128, width=160, netd=0.05), 1)
+    ambient_counts = np.full((128, 160), float(temperature_to_counts(plan.scene.ambient)))
+    a = expose(ambient_counts, plan.sensor, 0.0, np.random.default_rng(1)).astype(np.float64)
+    b = expose(ambient_counts, plan.sensor, 0.0, np.random.default_rng(2)).astype(np.float64)
+    # Frame difference of a static scene: only temporal noise is left, sqrt(2) NETD in kelvin.
+    netd_k = np.std(a - b) / np.sqrt(2) / float(response_slope(plan.scene.ambient))
+    assert netd_k == pytest.approx(0.05, rel=0.05)
+    # The fixed pattern survives averaging over time; temporal noise does not.
+    assert np.corrcoef((a - a.mean()).ravel(), (b - b.mean()).ravel())[0, 1] > 0.2
+
+
+# --- trajectories and sizes -------------------------------------------------------------------
+
+
+def test_default_sequences_survive_extraction_subsampling() -> None:
+    params = load_params(ROOT / "params.yaml")
+    names = default_sequence_names(params.synth.num_val_sequences)
+    assert len(names) == 14 + 2 * params.synth.num_val_sequences
+    for name in names:
+        plan = plan_sequence(name, params.synth)
+        kept = select_frames(plan.speeds, params.extract.min_speed)
+        # groups t ± 5 (mapping.interval) and 5-frame pose snippets need ≳ 30 kept frames
+        assert kept.size >= 30, (name, kept.size)
+
+
+def test_speeds_match_poses_and_motion_flavours() -> None:
+    params = small(frames_per_sequence={"indoor": 40, "outdoor": 40})
+    speeds = {}
+    for name in ["indoor_robust_global", "indoor_aggresive_global", "outdoor_robust_day1"]:
+        plan = plan_sequence(name, params)
+        c = plan.poses[:, :, 3]
+        step = np.linalg.norm(np.diff(c, axis=0), axis=1) * params.fps
+        assert np.allclose(plan.speeds[1:], step, rtol=1e-9)
+        rot = plan.poses[:, :, :3]
+        assert np.allclose(rot @ rot.transpose(0, 2, 1), np.eye(3), atol=1e-9)
+        speeds[name] = plan.speeds.mean()
+    assert speeds["indoor_robust_global"] < speeds["indoor_aggresive_global"]
+    assert speeds["outdoor_robust_day1"] > 3.0  # a vehicle
+
+
+def test_intrinsics_convention() -> None:
+    K = plan_sequence("indoor_robust_global", small(), 1).K
+    assert K[0, 2] == pytest.approx((80 - 1) / 2) and K[1, 2] == pytest.approx((64 - 1) / 2)
+    assert K[0, 0] == K[1, 1] and K[2, 2] == 1.0
+
+
+# --- determinism ------------------------------------------------------------------------------
+
+
+def test_same_seed_same_bytes_and_prefix_property() -> None:
+    a = render_sequence("indoor_unstable_dark", small(), num_frames=5)
+    b = render_sequence("indoor_unstable_dark", small(), num_frames=5)
+    assert np.array_equal(a.frames, b.frames) and np.array_equal(a.depth, b.depth)
+    full = render_sequence("indoor_unstable_dark", small())
+    assert np.array_equal(full.frames[:5], a.frames)
+    assert np.array_equal(full.poses[:5], a.poses)
+    other = render_sequence("indoor_unstable_dark", small(seed=1), num_frames=5)
+    assert not np.array_equal(other.frames, a.frames)
+
+
+def _digest(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+def test_dataset_bytes_independent_of_workers_and_match_library(tmp_path: Path) -> None:
+    params = small(height=24, width=32, frames_per_sequence={"indoor": 3, "outdoor": 3})
+    one = write_dataset(tmp_path / "one", params)
+    write_dataset(tmp_path / "two", dataclasses.replace(params, workers=2))
+    assert _digest(tmp_path / "one") == _digest(tmp_path / "two")
+    assert [r.name for r in one] == default_sequence_names(1)
+    # One sequence rendered alone equals the same sequence in the full set.
+    seq = render_sequence("outdoor_val1", params)
+    root = tmp_path / "one" / "outdoor_val1"
+    for i in range(3):
+        stem = layout.frame_name(i + 1)
+        png = cv2.imread(str(root / layout.RAW_THERMAL_DIR / f"{stem}.png"), cv2.IMREAD_UNCHANGED)
+        assert png.dtype == np.uint16 and np.array_equal(png, seq.frames[i])
+        depth = np.load(root / layout.RAW_DEPTH_DIR / f"{stem}.npy", allow_pickle=False)
+        assert depth.dtype == np.float32 and np.array_equal(depth, seq.depth[i])
+    poses = np.loadtxt(root / layout.RAW_POSES)
+    assert np.allclose(poses.reshape(-1, 3, 4), seq.poses, atol=1e-8)
+
+
+# --- layout -----------------------------------------------------------------------------------
+
+
+def test_raw_layout_written(tmp_path: Path) -> None:
+    params = small(
+        height=24, width=32, frames_per_sequence={"indoor": 4, "outdoor": 2}, num_val_sequences=2
+    )
+    out = tmp_path / "raw"
+    write_dataset(out, params)
+    calib = yaml.safe_load((out / layout.RAW_CALIB).read_text())
+    K = np.array(calib[layout.RAW_CALIB_KEY])
+    assert K.shape == (3, 3) and K[0, 2] == pytest.approx(15.5)
+    names = sorted(p.name for p in out.iterdir() if p.name != "calibration")
+    assert names == sorted(default_sequence_names(2))
+    assert "indoor_val2" in names and "outdoor_val2" in names
+    for name in names:
+        n = params.frames_per_sequence[parse_sequence(name).scene]
+        seq = out / name
+        pngs = layout.sorted_frames(seq / layout.RAW_THERMAL_DIR, ".png")
+        npys = layout.sorted_frames(seq / layout.RAW_DEPTH_DIR, ".npy")
+        assert [p.stem for p in pngs] == [layout.frame_name(i) for i in range(1, n + 1)]
+        assert [p.stem for p in npys] == [p.stem for p in pngs]
+        img = cv2.imread(str(pngs[0]), cv2.IMREAD_UNCHANGED)
+        assert img.shape == (24, 32) and img.dtype == np.uint16 and img.max() < layout.RAW_MAX
+        d = np.load(npys[0], allow_pickle=False)
+        assert d.shape == (24, 32) and d.dtype == np.float32 and d.min() >= 0
+        assert np.loadtxt(seq / layout.RAW_POSES, ndmin=2).shape == (n, 12)
+        assert np.loadtxt(seq / layout.RAW_VELOCITY, ndmin=1).shape == (n,)
+    assert not list(tmp_path.glob(".raw.*")), "temporary folder left behind"
+
+
+# --- errors -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("height", -5, "height"),
+        ("width", 0, "width"),
+        ("frames_per_sequence", {"indoor": 0, "outdoor": 4}, "frames_per_sequence.indoor"),
+        ("frames_per_sequence", {"indoor": 4, "outdoor": 4, "forest": 4}, "forest"),
+        ("frames_per_sequence", {"indoor": 4}, "outdoor"),
+        ("depth_range", {"indoor": -1.0, "outdoor": 80.0}, "depth_range.indoor"),
+        ("fps", 0.0, "fps"),
+        ("workers", 0, "workers"),
+        ("netd", -0.1, "netd"),
+        ("num_val_sequences", -1, "num_val_sequences"),
+    ],
+)
+def test_bad_params_fail_with_a_clear_message(key: str, value: object, message: str) -> None:
+    data = to_dict(small())
+    data[key] = value
+    with pytest.raises(ParamsError, match=message) as err:
+        from_mapping(SynthParams, data, source="params.yaml", prefix="synth")
+    assert "params.yaml: synth" in str(err.value)
+
+
+def test_unknown_sequence_and_frame_count_fail_before_rendering(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="unknown synthetic sequence"):
+        render_sequence("indoor_robust_sunny", small())
+    with pytest.raises(ValueError, match="num_frames"):
+        render_sequence("indoor_robust_global", small(), num_frames=0)
+    with pytest.raises(ValueError, match="unknown synthetic sequence"):
+        write_dataset(tmp_path / "raw", small(), names=["indoor_robust_global", "forest_1"])
+    assert not (tmp_path / "raw").exists()
+
+
+def test_stage_cli(tmp_path: Path) -> None:
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["synth"].update(
+        height=16, width=20, num_val_sequences=0, frames_per_sequence={"indoor": 2, "outdoor": 2}
+    )
+    good = tmp_path / "params.yaml"
+    good.write_text(yaml.safe_dump(params))
+    cmd = [sys.executable, str(ROOT / "pipeline" / "synthesize.py"), str(tmp_path / "raw")]
+    proc = subprocess.run([*cmd, "--params", str(good)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "14 sequences, 28 frames" in proc.stdout
+    params["synth"]["height"] = -1
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(params))
+    proc = subprocess.run([*cmd, "--params", str(bad)], capture_output=True, text=True)
+    assert proc.returncode == 1
+    assert proc.stderr.strip().startswith("error:") and "synth" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
