@@ -1,0 +1,321 @@
+"""Camera geometry for view synthesis: pose vectors, back-projection, projection, inverse warping.
+
+Conventions (docs/architecture.md):
+
+- Transforms are named by frames: ``ref_T_tgt`` maps points expressed in the *tgt* camera frame
+  into the *ref* camera frame (``X_ref = R @ X_tgt + t``). Poses in files are camera-to-world
+  (``world_T_cam``), so ``ref_T_tgt = inv(world_T_ref) @ world_T_tgt`` (:func:`relative_pose`).
+- A pose vector is ``[tx, ty, tz, rx, ry, rz]``: translation, then Euler angles with
+  ``R = Rx(rx) @ Ry(ry) @ Rz(rz)`` — SC-SfMLearner's ``pose_vec2mat``/``euler2mat``.
+- Intrinsics ``K`` are in pixels with pixel centres at integer coordinates, so pixel ``u`` maps
+  to the normalized sampling coordinate ``2u / (W - 1) - 1`` with ``align_corners=True``.
+  (Upstream uses that normalization with ``align_corners=False``, which samples half a pixel
+  off and slightly rescaled; here an identity pose reproduces the image exactly.)
+
+Device and dtype always follow the inputs.
+
+Example:
+    >>> import torch
+    >>> K = torch.tensor([[[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]]])
+    >>> img = torch.rand(1, 1, 24, 32)
+    >>> depth = torch.full((1, 1, 24, 32), 5.0)
+    >>> warped, valid = inverse_warp(img, depth, pose_vec2mat(torch.zeros(1, 6)), K)
+    >>> bool(torch.allclose(warped, img, atol=1e-5)) and bool(valid.all())
+    True
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+PaddingMode = Literal["zeros", "border"]
+
+# Points closer than this to the reference camera plane (metres) are not projectable; the
+# division uses the same floor (SC-SfMLearner's cam2pixel clamps Z at 1e-3).
+MIN_PROJECTED_DEPTH = 1e-3
+# A projection counts as inside the image up to this many pixels beyond the outer pixel centres.
+VALID_TOLERANCE_PX = 1e-3
+
+
+def check_shape(name: str, x: Tensor, shape: tuple[int | None, ...]) -> None:
+    """Raise ValueError unless ``x`` has ``len(shape)`` dims and matches every non-None size.
+
+    Example: ``check_shape("depth", depth, (None, 1, None, None))`` for ``[B, 1, H, W]``.
+    """
+    if x.dim() != len(shape) or any(
+        s is not None and s != d for s, d in zip(shape, x.shape, strict=True)
+    ):
+        want = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
+        raise ValueError(f"{name}: expected shape {want}, got {list(x.shape)}")
+
+
+def euler2mat(angles: Tensor) -> Tensor:
+    """Rotation matrices from Euler angles, ``R = Rx @ Ry @ Rz`` (SC-SfMLearner ``euler2mat``).
+
+    Args:
+        angles: ``[B, 3]`` rotation about x, y, z in radians.
+
+    Returns:
+        ``[B, 3, 3]`` rotation matrices.
+    """
+    check_shape("angles", angles, (None, 3))
+    x, y, z = angles.unbind(dim=1)
+    zeros, ones = torch.zeros_like(x), torch.ones_like(x)
+    cx, sx, cy, sy, cz, sz = x.cos(), x.sin(), y.cos(), y.sin(), z.cos(), z.sin()
+    rx = torch.stack([ones, zeros, zeros, zeros, cx, -sx, zeros, sx, cx], dim=1).view(-1, 3, 3)
+    ry = torch.stack([cy, zeros, sy, zeros, ones, zeros, -sy, zeros, cy], dim=1).view(-1, 3, 3)
+    rz = torch.stack([cz, -sz, zeros, sz, cz, zeros, zeros, zeros, ones], dim=1).view(-1, 3, 3)
+    return rx @ ry @ rz
+
+
+def mat2euler(rot: Tensor) -> Tensor:
+    """Inverse of :func:`euler2mat` for ``|ry| < π/2``.
+
+    With ``R = Rx Ry Rz``: ``R[0,2] = sin ry``, ``R[0,1]/R[0,0] = -tan rz``,
+    ``R[1,2]/R[2,2] = -tan rx``.
+
+    Args:
+        rot: ``[B, 3, 3]`` rotation matrices.
+
+    Returns:
+        ``[B, 3]`` Euler angles ``(rx, ry, rz)``.
+    """
+    check_shape("rot", rot, (None, 3, 3))
+    ry = torch.asin(rot[:, 0, 2].clamp(-1.0, 1.0))
+    rz = torch.atan2(-rot[:, 0, 1], rot[:, 0, 0])
+    rx = torch.atan2(-rot[:, 1, 2], rot[:, 2, 2])
+    return torch.stack([rx, ry, rz], dim=1)
+
+
+def pose_vec2mat(pose_vec: Tensor) -> Tensor:
+    """Homogeneous transform from a pose vector (translation, then Euler angles).
+
+    Args:
+        pose_vec: ``[B, 6]`` ``[tx, ty, tz, rx, ry, rz]`` (e.g. ``ref_T_tgt`` from the pose net).
+
+    Returns:
+        ``[B, 4, 4]`` transform ``[[R, t], [0, 1]]``.
+    """
+    check_shape("pose_vec", pose_vec, (None, 6))
+    top = torch.cat([euler2mat(pose_vec[:, 3:]), pose_vec[:, :3].unsqueeze(-1)], dim=2)
+    bottom = torch.zeros_like(top[:, :1, :])
+    bottom[:, 0, 3] = 1.0
+    return torch.cat([top, bottom], dim=1)
+
+
+def _as_4x4(name: str, transform: Tensor) -> Tensor:
+    """Accept ``[B, 3, 4]`` or ``[B, 4, 4]`` and return ``[B, 4, 4]``."""
+    if transform.dim() != 3 or transform.shape[1:] not in ((3, 4), (4, 4)):
+        raise ValueError(
+            f"{name}: expected shape [B, 3, 4] or [B, 4, 4], got {list(transform.shape)}"
+        )
+    if transform.shape[1] == 4:
+        return transform
+    bottom = torch.zeros_like(transform[:, :1, :])
+    bottom[:, 0, 3] = 1.0
+    return torch.cat([transform, bottom], dim=1)
+
+
+def mat2pose_vec(transform: Tensor) -> Tensor:
+    """Pose vector of a rigid transform; inverse of :func:`pose_vec2mat` (for ``|ry| < π/2``).
+
+    Args:
+        transform: ``[B, 3, 4]`` or ``[B, 4, 4]``.
+
+    Returns:
+        ``[B, 6]`` ``[tx, ty, tz, rx, ry, rz]``.
+    """
+    transform = _as_4x4("transform", transform)
+    return torch.cat([transform[:, :3, 3], mat2euler(transform[:, :3, :3])], dim=1)
+
+
+def invert_transform(a_T_b: Tensor) -> Tensor:
+    """Inverse of a rigid transform, ``b_T_a = [[Rᵀ, -Rᵀ t], [0, 1]]``.
+
+    Args:
+        a_T_b: ``[B, 3, 4]`` or ``[B, 4, 4]``.
+
+    Returns:
+        ``[B, 4, 4]``.
+    """
+    a_T_b = _as_4x4("a_T_b", a_T_b)
+    rot_t = a_T_b[:, :3, :3].transpose(1, 2)
+    top = torch.cat([rot_t, -rot_t @ a_T_b[:, :3, 3:]], dim=2)
+    return torch.cat([top, a_T_b[:, 3:, :]], dim=1)
+
+
+def relative_pose(world_T_tgt: Tensor, world_T_ref: Tensor) -> Tensor:
+    """``ref_T_tgt = inv(world_T_ref) @ world_T_tgt`` from camera-to-world poses (as in files).
+
+    Args:
+        world_T_tgt: ``[B, 3, 4]`` or ``[B, 4, 4]`` target camera-to-world.
+        world_T_ref: ``[B, 3, 4]`` or ``[B, 4, 4]`` reference camera-to-world.
+
+    Returns:
+        ``[B, 4, 4]`` transform mapping tgt-camera points into the ref camera frame.
+    """
+    return invert_transform(world_T_ref) @ _as_4x4("world_T_tgt", world_T_tgt)
+
+
+def pixel_grid(height: int, width: int, like: Tensor) -> Tensor:
+    """Homogeneous pixel coordinates ``[3, H, W]`` (u, v, 1), pixel centres at integers."""
+    v, u = torch.meshgrid(
+        torch.arange(height, device=like.device, dtype=like.dtype),
+        torch.arange(width, device=like.device, dtype=like.dtype),
+        indexing="ij",
+    )
+    return torch.stack([u, v, torch.ones_like(u)], dim=0)
+
+
+def backproject(depth: Tensor, K_inv: Tensor) -> Tensor:
+    """Back-project every pixel with its depth: ``X = D(p) · K⁻¹ p``.
+
+    Args:
+        depth: ``[B, 1, H, W]`` z-depth (metres).
+        K_inv: ``[B, 3, 3]`` inverse intrinsics.
+
+    Returns:
+        ``[B, 3, H, W]`` points in that camera's frame.
+    """
+    check_shape("depth", depth, (None, 1, None, None))
+    b, _, h, w = depth.shape
+    check_shape("K_inv", K_inv, (b, 3, 3))
+    rays = (K_inv @ pixel_grid(h, w, depth).view(1, 3, -1)).view(b, 3, h, w)
+    return rays * depth
+
+
+def project(points: Tensor, K: Tensor, ref_T_tgt: Tensor) -> tuple[Tensor, Tensor]:
+    """Project tgt-frame points into the ref image with ``K [R | t]``.
+
+    Args:
+        points: ``[B, 3, H, W]`` points in the tgt camera frame.
+        K: ``[B, 3, 3]`` intrinsics of the ref camera (pixels).
+        ref_T_tgt: ``[B, 3, 4]`` or ``[B, 4, 4]``.
+
+    Returns:
+        ``pixels`` ``[B, H, W, 2]`` ref-image coordinates (u, v) in pixels, and ``z``
+        ``[B, 1, H, W]`` depth of the points in the ref camera frame (unclamped).
+    """
+    check_shape("points", points, (None, 3, None, None))
+    b, _, h, w = points.shape
+    check_shape("K", K, (b, 3, 3))
+    ref_T_tgt = _as_4x4("ref_T_tgt", ref_T_tgt)
+    if ref_T_tgt.shape[0] != b:
+        raise ValueError(f"ref_T_tgt: expected batch {b}, got {ref_T_tgt.shape[0]}")
+    proj = K @ ref_T_tgt[:, :3, :]  # [B, 3, 4] = K [R | t]
+    cam = proj[:, :, :3] @ points.reshape(b, 3, -1) + proj[:, :, 3:]  # [B, 3, HW]
+    z = cam[:, 2:3]
+    uv = cam[:, :2] / z.clamp(min=MIN_PROJECTED_DEPTH)
+    return uv.transpose(1, 2).reshape(b, h, w, 2), z.reshape(b, 1, h, w)
+
+
+def _to_grid(pixels: Tensor, height: int, width: int) -> Tensor:
+    """Pixel coordinates ``[B, H, W, 2]`` → grid_sample coordinates for ``align_corners=True``."""
+    scale = pixels.new_tensor([2.0 / max(width - 1, 1), 2.0 / max(height - 1, 1)])
+    return pixels * scale - 1.0
+
+
+def _valid_mask(grid: Tensor, z: Tensor, height: int, width: int) -> Tensor:
+    """``[B, 1, H, W]`` float: inside the ref image (bilinear support), in front of its camera."""
+    # Border pixels reprojected by an identity pose land at ±(1 + ε) from round-off; accept
+    # VALID_TOLERANCE_PX of a pixel beyond the outer pixel centres (padding weight ≤ 1e-3).
+    tol = grid.new_tensor([2.0 / max(width - 1, 1), 2.0 / max(height - 1, 1)]) * VALID_TOLERANCE_PX
+    inside = (grid.abs() <= 1.0 + tol).all(dim=-1)
+    return (inside.unsqueeze(1) & (z > MIN_PROJECTED_DEPTH)).to(z.dtype)
+
+
+def _warp_grid(tgt_depth: Tensor, ref_T_tgt: Tensor, K: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Sampling grid ``[B, H, W, 2]``, validity ``[B, 1, H, W]``, ref-frame z of tgt points."""
+    check_shape("tgt_depth", tgt_depth, (None, 1, None, None))
+    b, _, h, w = tgt_depth.shape
+    check_shape("K", K, (b, 3, 3))
+    points = backproject(tgt_depth, torch.linalg.inv(K))
+    pixels, z = project(points, K, ref_T_tgt)
+    grid = _to_grid(pixels, h, w)
+    return grid, _valid_mask(grid, z, h, w), z
+
+
+def inverse_warp(
+    ref_img: Tensor,
+    tgt_depth: Tensor,
+    ref_T_tgt: Tensor,
+    K: Tensor,
+    padding_mode: PaddingMode = "zeros",
+) -> tuple[Tensor, Tensor]:
+    """Synthesize the tgt view from the ref image (Zhou et al. inverse warping), bilinear.
+
+    Each tgt pixel is back-projected with its depth, moved into the ref frame by ``ref_T_tgt``,
+    projected with ``K`` and the ref image is sampled there.
+
+    Args:
+        ref_img: ``[B, C, H, W]``.
+        tgt_depth: ``[B, 1, H, W]`` z-depth of the tgt view.
+        ref_T_tgt: ``[B, 4, 4]`` or ``[B, 3, 4]``.
+        K: ``[B, 3, 3]`` intrinsics at this resolution (same camera for both views).
+        padding_mode: ``grid_sample`` padding outside the ref image.
+
+    Returns:
+        ``warped`` ``[B, C, H, W]`` (ref image seen from tgt) and ``valid`` ``[B, 1, H, W]``
+        (1 where the tgt point projects inside the ref image and in front of its camera).
+    """
+    warp = depth_consistency_warp(ref_img, tgt_depth, None, ref_T_tgt, K, padding_mode)
+    return warp.ref_img_warped, warp.valid
+
+
+@dataclass(frozen=True)
+class DepthWarp:
+    """Result of :func:`depth_consistency_warp`; all maps are on the tgt pixel grid ``[H, W]``.
+
+    Attributes:
+        ref_img_warped: ``[B, C, H, W]`` ref image sampled at the projections of tgt pixels.
+        valid: ``[B, 1, H, W]`` V_p, 1 where the projection lies inside the ref image and in
+            front of its camera (float, same dtype as the inputs).
+        tgt_depth_in_ref: ``[B, 1, H, W]`` D'_t of Eq. (6), z of the tgt points in the ref frame,
+            floored at ``MIN_PROJECTED_DEPTH`` (as upstream) so that Eq. (6) never divides by 0.
+        ref_depth_warped: ``[B, 1, H, W]`` D̃_t of Eq. (6), ref depth interpolated at the
+            projections (``None`` when no ref depth was given).
+    """
+
+    ref_img_warped: Tensor
+    valid: Tensor
+    tgt_depth_in_ref: Tensor
+    ref_depth_warped: Tensor | None
+
+
+def depth_consistency_warp(
+    ref_img: Tensor,
+    tgt_depth: Tensor,
+    ref_depth: Tensor | None,
+    ref_T_tgt: Tensor,
+    K: Tensor,
+    padding_mode: PaddingMode = "zeros",
+) -> DepthWarp:
+    """Inverse warp of the ref image and ref depth onto the tgt grid, as SC-SfMLearner's
+    ``inverse_warp2``: the inputs of Eq. (6), ``G_diff = |D̃_t − D'_t| / (D̃_t + D'_t)``.
+
+    Args:
+        ref_img: ``[B, C, H, W]``.
+        tgt_depth: ``[B, 1, H, W]``.
+        ref_depth: ``[B, 1, H, W]`` or ``None`` (image warp only).
+        ref_T_tgt: ``[B, 4, 4]`` or ``[B, 3, 4]``.
+        K: ``[B, 3, 3]``.
+        padding_mode: ``grid_sample`` padding outside the ref image.
+
+    Returns:
+        :class:`DepthWarp`.
+    """
+    check_shape("tgt_depth", tgt_depth, (None, 1, None, None))
+    b, _, h, w = tgt_depth.shape
+    check_shape("ref_img", ref_img, (b, None, h, w))
+    if ref_depth is not None:
+        check_shape("ref_depth", ref_depth, (b, 1, h, w))
+    grid, valid, z = _warp_grid(tgt_depth, ref_T_tgt, K)
+    sample = {"padding_mode": padding_mode, "mode": "bilinear", "align_corners": True}
+    warped = F.grid_sample(ref_img, grid, **sample)
+    ref_depth_warped = None if ref_depth is None else F.grid_sample(ref_depth, grid, **sample)
+    return DepthWarp(warped, valid, z.clamp(min=MIN_PROJECTED_DEPTH), ref_depth_warped)
