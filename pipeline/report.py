@@ -1,0 +1,25 @@
+"""Report stage: the results tables (paper's Table I/II layout) from the metrics files.
+
+``python pipeline/report.py <metrics_dir> <out.md>`` — reads ``depth_*.json`` and ``pose_*.json``
+written by the eval stages and writes the markdown (``docs/results.md``) atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from thermodepth.evaluation import write_report
+from thermodepth.stage import run_stage
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("metrics_dir", type=Path, help="folder with depth_*.json, pose_*.json")
+    parser.add_argument("out", type=Path, help="markdown file to write")
+    args = parser.parse_args()
+    print(f"{write_report(args.metrics_dir, args.out)}: written")
+
+
+if __name__ == "__main__":
+    run_stage(main)

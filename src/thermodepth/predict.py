@@ -1,0 +1,203 @@
+"""Depth and pose prediction from raw thermal frames with a DepthPoseNet.
+
+The one prediction path shared by training validation, the eval stages and ``thermodepth infer``:
+raw uint16 counts → :func:`thermodepth.data.preprocess.resize_thermal` to the model's resolution
+(``train.height × train.width``) → :func:`~thermodepth.data.preprocess.raw_to_input` → network.
+
+Pose conventions (docs/architecture.md): ``model.pose(features_tgt, features_ref)`` is the 6-vector
+of ``ref_T_tgt``. For consecutive frames ``i, i+1`` we ask ``pose(i, i+1)`` = ``(i+1)_T_i`` and
+chain its inverse, as SC-SfMLearner's ``test_pose.py`` does
+(``global_pose = global_pose @ inv(pose_mat)``), so that a snippet's poses are
+``first_T_i`` — the same frame convention as the GT from :func:`poses_relative_to_first`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from thermodepth.data.preprocess import raw_to_input, resize_thermal
+from thermodepth.geometry import pose_vec2mat
+
+
+def resolve_device(name: str) -> torch.device:
+    """``"auto"`` → CUDA when available, else CPU; ``"cpu"``/``"cuda"`` as given.
+
+    Raises:
+        ValueError: ``"cuda"`` requested on a machine without a usable GPU.
+    """
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device 'cuda' requested but no CUDA GPU is available (use auto or cpu)")
+    if name not in ("cpu", "cuda"):
+        raise ValueError(f"device must be auto, cpu or cuda, got {name!r}")
+    return torch.device(name)
+
+
+def _model_device(model: torch.nn.Module) -> torch.device:
+    return next(model.parameters()).device
+
+
+def prepare_inputs(
+    raws: np.ndarray, height: int, width: int, mean: float, std: float
+) -> np.ndarray:
+    """Network inputs from raw frames.
+
+    Args:
+        raws: ``[N, H, W]`` raw counts (uint16).
+        height, width: the model's resolution.
+        mean, std: ``model.input_mean``/``model.input_std`` of the params.
+
+    Returns:
+        float32 ``[N, 1, height, width]``.
+    """
+    raws = np.asarray(raws)
+    if raws.ndim != 3:
+        raise ValueError(f"prepare_inputs: expected raw frames [N, H, W], got shape {raws.shape}")
+    if raws.dtype != np.uint16:
+        raise ValueError(f"prepare_inputs: expected uint16 raw counts, got {raws.dtype}")
+    resized = np.stack([resize_thermal(r, height, width) for r in raws])
+    return raw_to_input(resized, mean, std)[:, None]
+
+
+@torch.no_grad()
+def depth_from_inputs(model: Any, inputs: torch.Tensor) -> torch.Tensor:
+    """Depth ``[B, 1, H, W]`` (= 1 / finest disparity) from network inputs ``[B, 1, H, W]``."""
+    if inputs.ndim != 4 or inputs.shape[1] != 1:
+        raise ValueError(f"depth_from_inputs: expected [B, 1, H, W], got {tuple(inputs.shape)}")
+    disparities = model(inputs)
+    return 1.0 / disparities[0]
+
+
+@torch.no_grad()
+def predict_depth(
+    model: Any, raws: np.ndarray, params: Any, batch_size: int = 8, progress: bool = False
+) -> np.ndarray:
+    """Predicted depth of raw frames at the model's resolution.
+
+    Args:
+        model: a DepthPoseNet in eval mode.
+        raws: ``[N, H, W]`` uint16 raw counts (any size; resized to the model's resolution).
+        params: the model's :class:`~thermodepth.params.Params` (``train.height/width``,
+            ``model.input_mean/std``), e.g. from ``checkpoint.load_model``.
+
+    Returns:
+        float32 ``[N, train.height, train.width]`` depth (arbitrary monocular scale).
+    """
+    if batch_size < 1:
+        raise ValueError(f"predict_depth: batch_size must be >= 1, got {batch_size}")
+    height, width = params.train.height, params.train.width
+    device = _model_device(model)
+    out = []
+    starts = range(0, len(raws), batch_size)
+    for start in tqdm(starts, desc="depth", unit="batch", disable=not progress, leave=False):
+        chunk = prepare_inputs(
+            raws[start : start + batch_size],
+            height,
+            width,
+            params.model.input_mean,
+            params.model.input_std,
+        )
+        depth = depth_from_inputs(model, torch.from_numpy(chunk).to(device))
+        out.append(depth[:, 0].float().cpu().numpy())
+    if not out:
+        return np.zeros((0, height, width), dtype=np.float32)
+    return np.concatenate(out)
+
+
+def _to_homogeneous(poses: np.ndarray) -> np.ndarray:
+    """``[N, 3, 4]`` → ``[N, 4, 4]``."""
+    out = np.zeros((poses.shape[0], 4, 4), dtype=np.float64)
+    out[:, :3, :] = poses
+    out[:, 3, 3] = 1.0
+    return out
+
+
+@torch.no_grad()
+def consecutive_relative_poses(
+    model: Any, raws: np.ndarray, params: Any, batch_size: int = 8, progress: bool = False
+) -> np.ndarray:
+    """Pose network output between consecutive frames, ``(i+1)_T_i`` for ``i = 0..N−2``.
+
+    Each frame is encoded once and its features reused for the pairs it belongs to (the encoder
+    is per-frame, so this equals encoding every pair separately; eval mode, no batch-norm update).
+
+    Args:
+        raws: ``[N, H, W]`` uint16 raw counts of a sequence in time order, ``N >= 2``.
+
+    Returns:
+        float64 ``[N − 1, 4, 4]``.
+    """
+    if len(raws) < 2:
+        raise ValueError(f"consecutive_relative_poses: need >= 2 frames, got {len(raws)}")
+    if batch_size < 1:
+        raise ValueError(f"consecutive_relative_poses: batch_size must be >= 1, got {batch_size}")
+    device = _model_device(model)
+    mats = []
+    starts = range(0, len(raws) - 1, batch_size)
+    for start in tqdm(starts, desc="pose", unit="batch", disable=not progress, leave=False):
+        chunk = prepare_inputs(
+            raws[start : start + batch_size + 1],
+            params.train.height,
+            params.train.width,
+            params.model.input_mean,
+            params.model.input_std,
+        )
+        features = model.encode(torch.from_numpy(chunk).to(device))
+        tgt = [f[:-1] for f in features]
+        ref = [f[1:] for f in features]
+        vec = model.pose(tgt, ref)  # [B, 6], ref_T_tgt = (i+1)_T_i
+        mats.append(pose_vec2mat(vec).double().cpu().numpy())  # [B, 4, 4]
+    return np.concatenate(mats)
+
+
+def chain_relative_poses(relative: np.ndarray) -> np.ndarray:
+    """Poses relative to the first frame from consecutive ``(i+1)_T_i`` matrices.
+
+    ``first_T_(i+1) = first_T_i @ inv((i+1)_T_i)`` (SC-SfMLearner ``test_pose.py``).
+
+    Args:
+        relative: ``[M, 4, 4]`` (or ``[M, 3, 4]``) consecutive relative poses.
+
+    Returns:
+        float64 ``[M + 1, 4, 4]``, the first one the identity.
+    """
+    relative = np.asarray(relative, dtype=np.float64)
+    if relative.ndim != 3 or relative.shape[1:] not in ((3, 4), (4, 4)):
+        raise ValueError(
+            f"chain_relative_poses: expected [M, 4, 4] or [M, 3, 4], got {relative.shape}"
+        )
+    if relative.shape[1] == 3:
+        relative = _to_homogeneous(relative)
+    out = np.empty((relative.shape[0] + 1, 4, 4), dtype=np.float64)
+    out[0] = np.eye(4)
+    for i, rel in enumerate(relative):
+        out[i + 1] = out[i] @ np.linalg.inv(rel)
+    return out
+
+
+def poses_relative_to_first(world_T_cam: np.ndarray) -> np.ndarray:
+    """GT snippet poses ``first_T_i = inv(world_T_first) @ world_T_i``.
+
+    Args:
+        world_T_cam: ``[L, 3, 4]`` camera-to-world poses (rows of ``poses_T.txt``).
+
+    Returns:
+        float64 ``[L, 3, 4]``; equals SfMLearner's ``inv(R_0) @ [R_i | t_i − t_0]``.
+    """
+    poses = np.asarray(world_T_cam, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (3, 4):
+        raise ValueError(f"poses_relative_to_first: expected [L, 3, 4], got {poses.shape}")
+    homo = _to_homogeneous(poses)
+    return (np.linalg.inv(homo[0]) @ homo)[:, :3, :]
+
+
+def snippet_windows(num_frames: int, length: int) -> list[range]:
+    """All windows of ``length`` consecutive frames (stride 1), as SfMLearner's test snippets."""
+    if length < 2:
+        raise ValueError(f"snippet length must be >= 2, got {length}")
+    return [range(s, s + length) for s in range(num_frames - length + 1)]

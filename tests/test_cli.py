@@ -1,0 +1,252 @@
+"""Tests for the ``thermodepth infer`` console script: end-to-end on fabricated raw frames, and
+one clear error line with a non-zero exit for every bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from thermodepth.checkpoint import load_model, save_checkpoint
+from thermodepth.cli import main
+from thermodepth.data.preprocess import raw_to_input, resize_thermal
+from thermodepth.models import DepthPoseNet
+from thermodepth.params import Params, load_params
+
+ROOT = Path(__file__).resolve().parents[1]
+H, W = 64, 96  # model resolution stored in the checkpoint
+SCRIPT = Path(sys.executable).parent / "thermodepth"
+
+
+def _params() -> Params:
+    params = load_params(ROOT / "params.yaml")
+    return dataclasses.replace(
+        params,
+        train=dataclasses.replace(params.train, height=H, width=W),
+        model=dataclasses.replace(params.model, pretrained_weights=None),
+    )
+
+
+def _save(path: Path, model: torch.nn.Module, params: Params) -> Path:
+    return save_checkpoint(
+        path,
+        model=model,
+        optimizer=None,
+        epoch=1,
+        global_step=1,
+        params=params,
+        metrics={},
+        best={},
+    )
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    return _save(
+        tmp_path_factory.mktemp("ckpt") / "best_depth.pt", DepthPoseNet(_params().model), _params()
+    )
+
+
+def _frames(n: int = 3, shape: tuple[int, int] = (48, 60)) -> np.ndarray:
+    """Fabricated raw frames: ambient ~ 7500 counts, a hot blob, noise (uint16, 14-bit range)."""
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    frames = []
+    for i in range(n):
+        blob = 3000 * np.exp(-((yy - 20) ** 2 + (xx - 15 - 3 * i) ** 2) / 40.0)
+        frames.append(7500 + 40 * np.sin(xx / 5.0) + blob + rng.normal(0, 5, shape))
+    return np.clip(np.stack(frames), 0, 2**14 - 1).astype(np.uint16)
+
+
+def _run(capsys: pytest.CaptureFixture[str], *args: str | Path) -> tuple[int, str, str]:
+    code = main(["infer", *map(str, args)])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def _check_outputs(out: Path, stems: list[str], checkpoint: Path, frames: np.ndarray) -> None:
+    assert sorted(p.stem for p in out.glob("*.npy")) == stems
+    assert sorted(p.stem for p in out.glob("*.png")) == stems
+    model, params = load_model(checkpoint, torch.device("cpu"))
+    for stem, raw in zip(stems, frames, strict=True):
+        depth = np.load(out / f"{stem}.npy", allow_pickle=False)
+        assert depth.shape == (H, W) and depth.dtype == np.float32
+        # independent recomputation: the one preprocessing, one forward pass, 1 / disparity
+        x = raw_to_input(resize_thermal(raw, H, W), params.model.input_mean, params.model.input_std)
+        with torch.no_grad():
+            expected = 1.0 / model(torch.from_numpy(x)[None, None])[0][0, 0].numpy()
+        np.testing.assert_allclose(depth, expected, rtol=1e-4)
+        image = cv2.imread(str(out / f"{stem}.png"))
+        assert image.shape == (H, 2 * W, 3)  # mapped input | colorized depth
+
+
+def test_infer_folder_of_16bit_pngs(
+    checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    frames = _frames()
+    folder = tmp_path / "in"
+    folder.mkdir()
+    stems = ["000010", "000011", "000012"]
+    for stem, frame in zip(stems, frames, strict=True):
+        cv2.imwrite(str(folder / f"{stem}.png"), frame)
+    code, out, err = _run(
+        capsys,
+        "--checkpoint",
+        checkpoint,
+        "--input",
+        folder,
+        "--output",
+        tmp_path / "o",
+        "--device",
+        "cpu",
+        "--batch-size",
+        "2",
+    )
+    assert code == 0, err
+    assert "3 frames" in out
+    _check_outputs(tmp_path / "o", stems, checkpoint, frames)
+
+
+def test_infer_npy_stack_and_16bit_video(
+    checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    frames = _frames(2, (64, 80))
+    np.save(tmp_path / "stack.npy", frames)
+    code, _, err = _run(
+        capsys,
+        "--checkpoint",
+        checkpoint,
+        "--input",
+        tmp_path / "stack.npy",
+        "--output",
+        tmp_path / "o1",
+        "--device",
+        "cpu",
+    )
+    assert code == 0, err
+    _check_outputs(tmp_path / "o1", ["000001", "000002"], checkpoint, frames)
+
+    video = tmp_path / "clip.mkv"  # FFV1 gray16le: lossless 16-bit
+    writer = cv2.VideoWriter(
+        str(video),
+        cv2.VideoWriter_fourcc(*"FFV1"),
+        10,
+        (80, 64),
+        [cv2.VIDEOWRITER_PROP_DEPTH, cv2.CV_16U, cv2.VIDEOWRITER_PROP_IS_COLOR, 0],
+    )
+    if not writer.isOpened():
+        pytest.skip("this OpenCV build cannot write 16-bit FFV1 video")
+    for frame in frames:
+        writer.write(frame)
+    writer.release()
+    code, _, err = _run(
+        capsys,
+        "--checkpoint",
+        checkpoint,
+        "--input",
+        video,
+        "--output",
+        tmp_path / "o2",
+        "--device",
+        "cpu",
+    )
+    assert code == 0, err
+    _check_outputs(tmp_path / "o2", ["000001", "000002"], checkpoint, frames)
+
+
+def _bad_inputs(tmp: Path, checkpoint: Path) -> dict[str, tuple[Path, Path, str]]:
+    """name → (checkpoint, input, expected message fragment)."""
+    frames = _frames(2)
+    eight = tmp / "eight"
+    eight.mkdir()
+    cv2.imwrite(str(eight / "000001.png"), (frames[0] // 64).astype(np.uint8))
+    color = tmp / "color"
+    color.mkdir()
+    cv2.imwrite(str(color / "000001.png"), np.repeat(frames[0][:, :, None], 3, axis=2))
+    empty = tmp / "empty"
+    empty.mkdir()
+    np.save(tmp / "float.npy", frames.astype(np.float32))
+    np.save(tmp / "u8.npy", (frames // 64).astype(np.uint8))
+    np.save(tmp / "4d.npy", frames[:, :, :, None, None])
+    video8 = tmp / "clip8.avi"
+    writer = cv2.VideoWriter(str(video8), cv2.VideoWriter_fourcc(*"MJPG"), 10, (60, 48))
+    for frame in frames:
+        writer.write(np.repeat((frame // 64).astype(np.uint8)[:, :, None], 3, axis=2))
+    writer.release()
+    (tmp / "broken.mp4").write_bytes(b"not a video")
+    (tmp / "notes.txt").write_text("hello")
+    good = tmp / "good"
+    good.mkdir()
+    cv2.imwrite(str(good / "000001.png"), frames[0])
+
+    # another architecture: a thermodepth checkpoint whose weights are a ResNet-50's
+    p50 = _params()
+    p50 = dataclasses.replace(p50, model=dataclasses.replace(p50.model, encoder="resnet50"))
+    other = _save(tmp / "resnet50.pt", DepthPoseNet(p50.model), _params())
+    foreign = tmp / "foreign.pt"
+    torch.save({"state_dict": {"w": torch.zeros(2)}}, foreign)
+    return {
+        "8-bit png": (checkpoint, eight, "uint8"),
+        "colour png": (checkpoint, color, "3-channel"),
+        "empty folder": (checkpoint, empty, "no .png frames"),
+        "missing input": (checkpoint, tmp / "nowhere", "input not found"),
+        "float npy": (checkpoint, tmp / "float.npy", "float32"),
+        "8-bit npy": (checkpoint, tmp / "u8.npy", "uint8"),
+        "5-D npy": (checkpoint, tmp / "4d.npy", "[N, H, W]"),
+        "8-bit video": (checkpoint, video8, "uint8"),
+        "broken video": (checkpoint, tmp / "broken.mp4", "cannot open video"),
+        "unsupported file": (checkpoint, tmp / "notes.txt", "unsupported input"),
+        "missing checkpoint": (tmp / "none.pt", good, "checkpoint not found"),
+        "other architecture": (other, good, "architecture mismatch"),
+        "foreign checkpoint": (foreign, good, "not a thermodepth checkpoint"),
+    }
+
+
+def test_bad_inputs_give_one_line_and_exit_1(
+    checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cases = _bad_inputs(tmp_path, checkpoint)
+    for name, (ckpt, source, fragment) in cases.items():
+        out_dir = tmp_path / f"out_{name.replace(' ', '_')}"
+        code, _, err = _run(
+            capsys, "--checkpoint", ckpt, "--input", source, "--output", out_dir, "--device", "cpu"
+        )
+        assert code == 1, name
+        lines = err.strip().splitlines()
+        assert len(lines) == 1, f"{name}: {err!r}"
+        assert lines[0].startswith("error: ") and fragment in lines[0], f"{name}: {lines[0]}"
+        assert not list(out_dir.glob("*.npy")), name
+
+
+def test_console_script_help_and_exit_code(checkpoint: Path, tmp_path: Path) -> None:
+    help_text = subprocess.run(
+        [str(SCRIPT), "infer", "--help"], capture_output=True, text=True, check=True
+    ).stdout
+    for fragment in ("--checkpoint", "--input", "--output", "16-bit", ".npy", "video"):
+        assert fragment in help_text
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    proc = subprocess.run(
+        [
+            str(SCRIPT),
+            "infer",
+            "--checkpoint",
+            str(checkpoint),
+            "--input",
+            str(empty),
+            "--output",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 1
+    assert proc.stderr.strip() == f"error: {empty}: no .png frames in this folder"
