@@ -1,0 +1,374 @@
+"""MLflow tracking: the only module that imports mlflow.
+
+Stages log through :func:`start_run`; tracking is best-effort: if the store cannot be used (bad
+URI, read-only database, unreachable server) the run warns once with a :class:`TrackingWarning`
+and becomes a no-op, so the stage still completes and still writes its metrics files.
+
+Example:
+    >>> from thermodepth.config import to_dict
+    >>> with start_run("train_indoor", "train") as run:  # doctest: +SKIP
+    ...     run.log_params(to_dict(params))          # nested dicts become dotted keys
+    ...     run.log_metrics({"loss": 0.12}, step=10)
+    ...     run.log_artifact("metrics/train_indoor.json")
+
+``import mlflow`` costs ~1.4 s, so it happens inside :func:`start_run`, never at import time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import logging
+import os
+import re
+import subprocess
+import time
+import warnings
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from thermodepth.config import flatten
+
+# Env switches. MLFLOW_TRACKING_URI is MLflow's own; THERMODEPTH_TRACKING=off turns tracking off
+# silently (e.g. for tests of other modules, which need not pay for creating a store).
+ENV_TRACKING_URI = "MLFLOW_TRACKING_URI"
+ENV_TRACKING_SWITCH = "THERMODEPTH_TRACKING"
+# DVC sets DVC_ROOT for every stage command; for `dvc exp run --queue/--temp` it points at the
+# parent repository, not at the executor's temporary copy (dvc/repo/experiments/queue/base.py).
+ENV_DVC_ROOT = "DVC_ROOT"
+ENV_DVC_EXP_NAME = "DVC_EXP_NAME"
+
+DB_NAME = "mlflow.db"
+ARTIFACTS_DIR = "mlartifacts"
+
+# MLflow 3.18 limits (mlflow/utils/validation.py): values longer than this are rejected, and
+# log_batch takes at most 100 params/tags and 1000 metrics per call.
+MAX_PARAM_VALUE_LENGTH = 6000
+MAX_TAG_VALUE_LENGTH = 8000
+PARAMS_PER_BATCH = 100
+METRICS_PER_BATCH = 1000
+
+# MLflow's HTTP client retries an unreachable server with exponential backoff for about two
+# minutes by default; a stage should not hang that long for best-effort logging. setdefault:
+# a user's own values win.
+_MLFLOW_ENV_DEFAULTS = {
+    "MLFLOW_DISABLE_TELEMETRY": "true",
+    "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "2",
+    "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1",
+    "MLFLOW_HTTP_REQUEST_TIMEOUT": "15",
+}
+
+# Tracking URI schemes whose artifacts MLflow stores wherever the experiment says (a local path
+# is right for them); a tracking server (http, databricks) manages its own artifact store.
+_LOCAL_STORE_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql", "file")
+
+_UNSAFE_NAME_CHARS = re.compile(r"[^A-Za-z0-9_.@-]+")
+
+
+class TrackingWarning(UserWarning):
+    """The tracking store is unusable; the run continues without logging."""
+
+
+def find_project_root(start: str | Path | None = None) -> Path:
+    """The project directory: ``$DVC_ROOT`` if DVC set it, else the nearest directory at or above
+    ``start`` (default: cwd) containing ``dvc.yaml``, else ``start`` itself. Absolute.
+
+    A directory inside ``<project>/.dvc/tmp/exps/`` (a DVC experiment executor's copy) resolves
+    to ``<project>``, so queued experiments log to the project's store even without DVC_ROOT.
+    """
+    dvc_root = os.environ.get(ENV_DVC_ROOT)
+    if dvc_root and Path(dvc_root).is_dir():
+        return Path(dvc_root).resolve()
+    here = Path(start).resolve() if start is not None else Path.cwd().resolve()
+    for candidate in (here, *here.parents):
+        if (candidate / "dvc.yaml").is_file():
+            parts = candidate.parts
+            for i in range(len(parts) - 2):
+                if parts[i : i + 3] == (".dvc", "tmp", "exps"):
+                    return Path(*parts[:i])
+            return candidate
+    return here
+
+
+def default_tracking_uri(project_root: str | Path) -> str:
+    """``$MLFLOW_TRACKING_URI`` if set, else ``sqlite:///<absolute project root>/mlflow.db``.
+
+    Absolute, because ``dvc exp run --queue`` runs stages in a temporary directory.
+    """
+    env = os.environ.get(ENV_TRACKING_URI)
+    if env:
+        return env
+    return f"sqlite:///{Path(project_root).resolve() / DB_NAME}"
+
+
+def git_commit(project_root: str | Path) -> str | None:
+    """HEAD commit of the git repository at ``project_root``; None without git or a repository."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=project_root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    commit = out.stdout.strip()
+    return commit if out.returncode == 0 and commit else None
+
+
+def dvc_lock_hash(project_root: str | Path, stage_name: str) -> str | None:
+    """SHA-256 of stage ``stage_name``'s ``deps`` entries in ``<project_root>/dvc.lock``.
+
+    ``stage_name`` as dvc.lock spells it (``map@indoor`` for foreach stages). The digest covers
+    each dep's path and content hash (sorted by path), so two runs with the same value saw the
+    same inputs. None when dvc.lock, the stage or its deps are missing or unreadable.
+
+    Note: DVC writes dvc.lock after a stage's command finishes, so called from inside a stage
+    this is the lock entry of the stage's previous successful run.
+    """
+    lock = Path(project_root) / "dvc.lock"
+    try:
+        data = yaml.safe_load(lock.read_text())
+        deps = data["stages"][stage_name]["deps"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return None
+    if not isinstance(deps, list) or not deps:
+        return None
+    entries = sorted(
+        (
+            {k: v for k, v in dep.items() if k in ("path", "md5", "hash", "size", "nfiles")}
+            for dep in deps
+            if isinstance(dep, dict)
+        ),
+        key=lambda d: str(d.get("path")),
+    )
+    blob = json.dumps(entries, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _param_value(value: Any) -> str:
+    if isinstance(value, str):
+        return value
+    if isinstance(value, list | tuple | dict | bool) or value is None:
+        return json.dumps(value)  # true/false/null/[...]: unambiguous, matches params.yaml
+    return str(value)
+
+
+@contextlib.contextmanager
+def _quiet_mlflow() -> Iterator[None]:
+    """Silence MLflow's own logging during a store call: on failure it logs whole SQL statements
+    and tracebacks at ERROR; the one-line TrackingWarning says what matters."""
+    logger = logging.getLogger("mlflow")
+    old = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
+
+
+def _one_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    first = text[0] if text else ""
+    return f"{type(err).__name__}: {first[:300]}"
+
+
+class Run:
+    """An MLflow run, or a no-op stand-in when tracking is off or the store failed.
+
+    All methods swallow store errors: the first one emits one :class:`TrackingWarning` and turns
+    the run into a no-op (``run_id`` stays the id of the run that was started, if any).
+    """
+
+    def __init__(self, client: Any | None, run_id: str | None, uri: str) -> None:
+        self._client = client
+        self._run_id = run_id
+        self._uri = uri
+        self._warned = False
+
+    @property
+    def run_id(self) -> str | None:
+        """The MLflow run id; None when tracking is disabled."""
+        return self._run_id
+
+    @property
+    def enabled(self) -> bool:
+        """True while calls still reach the store."""
+        return self._client is not None
+
+    @property
+    def tracking_uri(self) -> str:
+        return self._uri
+
+    def disable(self, action: str, err: BaseException) -> None:
+        """Stop logging; warn the first time only."""
+        self._client = None
+        if not self._warned:
+            self._warned = True
+            warnings.warn(
+                f"MLflow tracking disabled ({action} at {self._uri}): {_one_line(err)}",
+                TrackingWarning,
+                stacklevel=3,
+            )
+
+    def _call(self, action: str, fn_name: str, *args: Any, **kwargs: Any) -> bool:
+        if self._client is None:
+            return False
+        try:
+            with _quiet_mlflow():
+                getattr(self._client, fn_name)(*args, **kwargs)
+        except Exception as err:  # any store failure: best-effort tracking must not kill a stage
+            self.disable(action, err)
+            return False
+        return True
+
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        """Log params; nested mappings become dotted keys (``train.lr``). Values become strings
+        (lists/bools as JSON); values over 6000 characters are truncated, with a warning."""
+        if self._client is None:
+            return
+        from mlflow.entities import Param
+
+        flat = flatten(params)
+        items: list[Any] = []
+        for key, value in flat.items():
+            text = _param_value(value)
+            if len(text) > MAX_PARAM_VALUE_LENGTH:
+                warnings.warn(
+                    f"MLflow param {key!r} truncated to {MAX_PARAM_VALUE_LENGTH} characters "
+                    f"(was {len(text)})",
+                    TrackingWarning,
+                    stacklevel=2,
+                )
+                text = text[: MAX_PARAM_VALUE_LENGTH - 3] + "..."
+            items.append(Param(key, text))
+        for i in range(0, len(items), PARAMS_PER_BATCH):
+            batch = items[i : i + PARAMS_PER_BATCH]
+            if not self._call("log_params", "log_batch", self._run_id, params=batch):
+                return
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        """Log scalar metrics at ``step`` (MLflow's default step 0 when None)."""
+        if self._client is None:
+            return
+        from mlflow.entities import Metric
+
+        stamp = int(time.time() * 1000)
+        step_ = 0 if step is None else int(step)
+        items = [Metric(k, float(v), stamp, step_) for k, v in metrics.items()]
+        for i in range(0, len(items), METRICS_PER_BATCH):
+            batch = items[i : i + METRICS_PER_BATCH]
+            if not self._call("log_metrics", "log_batch", self._run_id, metrics=batch):
+                return
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        """Set run tags (values as strings, cut to MLflow's 8000-character limit; None skipped)."""
+        if self._client is None:
+            return
+        from mlflow.entities import RunTag
+
+        items = [RunTag(k, str(v)[:MAX_TAG_VALUE_LENGTH]) for k, v in tags.items() if v is not None]
+        for i in range(0, len(items), PARAMS_PER_BATCH):
+            batch = items[i : i + PARAMS_PER_BATCH]
+            if not self._call("set_tags", "log_batch", self._run_id, tags=batch):
+                return
+
+    def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
+        """Copy a file (or a directory's contents, under its name) into the run's artifacts."""
+        if self._client is None:
+            return
+        path = Path(path)
+        if path.is_dir():
+            dest = f"{artifact_path}/{path.name}" if artifact_path else path.name
+            self._call("log_artifact", "log_artifacts", self._run_id, str(path), dest)
+        elif path.is_file():
+            self._call("log_artifact", "log_artifact", self._run_id, str(path), artifact_path)
+        else:
+            self.disable("log_artifact", FileNotFoundError(f"{path}: no such file"))
+
+    def end(self, status: str = "FINISHED") -> None:
+        """Mark the run FINISHED / FAILED / KILLED (start_run does this)."""
+        self._call("end_run", "set_terminated", self._run_id, status=status)
+
+
+def _open(experiment: str, run_name: str, root: Path, tags: Mapping[str, Any]) -> Run:
+    uri = default_tracking_uri(root)
+    run = Run(None, None, uri)
+    for key, value in _MLFLOW_ENV_DEFAULTS.items():
+        os.environ.setdefault(key, value)  # must precede `import mlflow`
+    try:
+        with _quiet_mlflow():
+            from mlflow.exceptions import MlflowException
+            from mlflow.tracking import MlflowClient
+
+            client = MlflowClient(tracking_uri=uri)
+            exp = client.get_experiment_by_name(experiment)
+            if exp is None:
+                location = None
+                if uri.split(":", 1)[0].split("+", 1)[0] in _LOCAL_STORE_SCHEMES:
+                    safe = _UNSAFE_NAME_CHARS.sub("_", experiment)
+                    location = (root / ARTIFACTS_DIR / safe).resolve().as_uri()
+                try:
+                    exp_id = client.create_experiment(experiment, artifact_location=location)
+                except MlflowException:
+                    # another stage may have created it meanwhile (parallel foreach stages)
+                    exp = client.get_experiment_by_name(experiment)
+                    if exp is None:
+                        raise
+                    exp_id = exp.experiment_id
+            else:
+                exp_id = exp.experiment_id
+            created = client.create_run(
+                exp_id, run_name=run_name, tags={k: str(v) for k, v in tags.items()}
+            )
+    except Exception as err:  # ImportError, MlflowException, sqlalchemy, OSError, ...
+        run.disable("start_run", err)
+        return run
+    return Run(client, created.info.run_id, uri)
+
+
+@contextlib.contextmanager
+def start_run(
+    experiment: str,
+    run_name: str,
+    project_root: str | Path | None = None,
+    tags: Mapping[str, Any] | None = None,
+) -> Iterator[Run]:
+    """Start an MLflow run in ``experiment``; end it FINISHED, or FAILED/KILLED on an exception.
+
+    The store is ``$MLFLOW_TRACKING_URI`` or ``sqlite:///<project_root>/mlflow.db``; new
+    experiments keep artifacts in ``<project_root>/mlartifacts/<experiment>`` (local stores).
+    ``project_root`` defaults to :func:`find_project_root`. Tags always include the git commit
+    (``mlflow.source.git.commit``) when there is one, and ``dvc.exp_name`` inside a DVC
+    experiment. ``THERMODEPTH_TRACKING=off`` yields a silent no-op run.
+    """
+    root = Path(project_root).resolve() if project_root is not None else find_project_root()
+    if os.environ.get(ENV_TRACKING_SWITCH, "").strip().lower() in ("off", "0", "false", "no"):
+        run = Run(None, None, "disabled")
+    else:
+        all_tags: dict[str, Any] = {"thermodepth.project_root": str(root)}
+        commit = git_commit(root)
+        if commit:
+            all_tags["mlflow.source.git.commit"] = commit
+        if os.environ.get(ENV_DVC_EXP_NAME):
+            all_tags["dvc.exp_name"] = os.environ[ENV_DVC_EXP_NAME]
+        # None values (e.g. dvc_lock_hash before the first repro) are left out, not "None"
+        all_tags.update({k: v for k, v in (tags or {}).items() if v is not None})
+        run = _open(experiment, run_name, root, all_tags)
+    status = "FINISHED"
+    try:
+        yield run
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
+    except BaseException:
+        status = "FAILED"
+        raise
+    finally:
+        run.end(status)
