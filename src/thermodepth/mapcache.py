@@ -20,14 +20,11 @@ Groups (:func:`group_positions`): target ``t`` with frames ``t + interval·j``, 
 from __future__ import annotations
 
 import json
-import multiprocessing
 import re
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -35,6 +32,7 @@ from thermodepth.data.layout import read_split
 from thermodepth.data.processed import load_sequence
 from thermodepth.fileio import atomic_dir, write_json
 from thermodepth.mapping import METHODS, apply_method
+from thermodepth.parallel import run_jobs
 from thermodepth.params import SCENE_TYPES, MappingParams
 
 MANIFEST = "manifest.json"
@@ -170,7 +168,11 @@ def write_cache(
             for name, _ in sequences
         ]
         counts = dict(
-            zip([n for n, _ in sequences], _run_jobs(jobs, params.workers, scene), strict=True)
+            zip(
+                [n for n, _ in sequences],
+                run_jobs(_map_sequence, jobs, params.workers, desc=f"map {scene}"),
+                strict=True,
+            )
         )
         manifest: dict[str, Any] = {
             "method": params.method,
@@ -189,35 +191,6 @@ def write_cache(
                 tqdm.write(f"warning: {name}: too few frames for one group; it contributes none")
         write_json(tmp / MANIFEST, manifest)
     return manifest
-
-
-def _init_worker() -> None:
-    # One OpenCV thread per worker process: the processes already use every core.
-    cv2.setNumThreads(1)
-
-
-def _run_jobs(jobs: list[_SequenceJob], workers: int, scene: str) -> list[int]:
-    """Group counts of ``jobs`` in job order; one process per sequence when ``workers > 1``."""
-    with tqdm(total=len(jobs), desc=f"map {scene}", unit="seq") as bar:
-        if workers <= 1 or len(jobs) == 1:
-            results = []
-            for job in jobs:
-                results.append(_map_sequence(job))
-                bar.update()
-            return results
-        ctx = multiprocessing.get_context("spawn")  # no fork of a process holding OpenCV threads
-        with ProcessPoolExecutor(
-            max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_init_worker
-        ) as pool:
-            futures = [pool.submit(_map_sequence, job) for job in jobs]
-            for fut in futures:
-                fut.add_done_callback(lambda _: bar.update())
-            try:
-                return [fut.result() for fut in futures]
-            except BaseException:
-                # First failure: drop the queued sequences instead of mapping them for nothing.
-                pool.shutdown(wait=True, cancel_futures=True)
-                raise
 
 
 # --- reader -----------------------------------------------------------------------------------

@@ -18,11 +18,10 @@ partial output behind.
 
 from __future__ import annotations
 
+import functools
 import logging
-import multiprocessing
 import os
 import shutil
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -30,7 +29,6 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from thermodepth.config import to_dict
 from thermodepth.data import layout, processed, raw, splits
@@ -38,6 +36,7 @@ from thermodepth.data.files import read_depth_npy, read_thermal_png
 from thermodepth.data.preprocess import resize_thermal
 from thermodepth.data.resample import resize_depth, scale_intrinsics
 from thermodepth.fileio import atomic_dir, write_json, write_text
+from thermodepth.parallel import run_jobs
 from thermodepth.params import ExtractParams
 
 log = logging.getLogger("thermodepth.extract")
@@ -216,43 +215,6 @@ def _depth_shape(job: SequenceJob, first: Path, thermal_shape: tuple[int, int]) 
     return (dh, dw)
 
 
-def _init_worker() -> None:
-    # One OpenCV thread per worker process: the processes already use every core.
-    cv2.setNumThreads(1)
-
-
-def _run_jobs(jobs: list[SequenceJob], out_root: Path, workers: int) -> dict[str, dict[str, Any]]:
-    """Run ``jobs`` (in ``workers`` processes when > 1); the first error cancels the rest."""
-    results: dict[str, dict[str, Any]] = {}
-    bar = tqdm(total=len(jobs), desc="extract", unit="seq")
-    try:
-        if workers <= 1 or len(jobs) <= 1:
-            for job in jobs:
-                bar.set_postfix_str(job.out_name)
-                results[job.out_name] = process_sequence(job, out_root)
-                bar.update()
-            return results
-        ctx = multiprocessing.get_context("spawn")  # no fork of a process holding OpenCV threads
-        pool = ProcessPoolExecutor(
-            max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_init_worker
-        )
-        try:
-            futures: dict[Future[dict[str, Any]], str] = {
-                pool.submit(process_sequence, job, out_root): job.out_name for job in jobs
-            }
-            for fut in as_completed(futures):
-                results[futures[fut]] = fut.result()
-                bar.set_postfix_str(futures[fut])
-                bar.update()
-        finally:
-            # Cancel what has not started and wait for what runs, so that no worker still
-            # writes into the temporary directory when the caller removes it.
-            pool.shutdown(wait=True, cancel_futures=True)
-        return results
-    finally:
-        bar.close()
-
-
 def _discover(root: Path) -> tuple[Literal["raw", "processed"], list[str]]:
     if not root.exists():
         raise ValueError(f"{root}: raw root not found (set extract.raw_root in params.yaml)")
@@ -364,7 +326,10 @@ def extract(raw_root: str | Path, out_dir: str | Path, params: ExtractParams) ->
         jobs.append(job(name=lit_source, out_name=splits.WELL_LIT_SEQ, only_stems=lit_stems))
 
     with atomic_dir(Path(out_dir)) as tmp:
-        stats = _run_jobs(jobs, tmp, params.workers)
+        results = run_jobs(
+            functools.partial(process_sequence, out_root=tmp), jobs, params.workers, "extract"
+        )
+        stats = {j.out_name: r for j, r in zip(jobs, results, strict=True)}
         dropped = {n for n, s in stats.items() if s["kept_frames"] < MIN_KEPT_FRAMES}
         for name in sorted(dropped):
             kept, total = stats[name]["kept_frames"], stats[name]["source_frames"]

@@ -8,18 +8,18 @@ or none. Sequences render in parallel processes; each derives its randomness fro
 
 from __future__ import annotations
 
+import functools
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 import yaml
-from tqdm import tqdm
 
 from thermodepth.data import layout
 from thermodepth.fileio import atomic_dir
+from thermodepth.parallel import run_jobs
 from thermodepth.params import SynthParams
 from thermodepth.synth.render import iter_frames, plan_sequence
 from thermodepth.synth.sequences import default_sequence_names, parse_sequence
@@ -64,11 +64,6 @@ def write_sequence(root: Path, name: str, params: SynthParams) -> SequenceReport
     return SequenceReport(name, plan.times.size, time.perf_counter() - start, plan.scene.summary())
 
 
-def _init_worker() -> None:
-    # One thread per process: the pool already uses every core we are given.
-    cv2.setNumThreads(1)
-
-
 def write_dataset(
     out_root: str | Path, params: SynthParams, names: list[str] | None = None
 ) -> list[SequenceReport]:
@@ -93,19 +88,10 @@ def write_dataset(
     h, w = params.height, params.width
     with atomic_dir(out_root) as tmp:
         write_calibration(tmp, plan_sequence(names[0], params, 1).K if names else np.eye(3))
-        reports: dict[str, SequenceReport] = {}
-        bar = tqdm(total=len(names), desc=f"synthesize {h}x{w}", unit="seq")
-        if params.workers == 1 or len(names) <= 1:
-            for name in names:
-                reports[name] = write_sequence(tmp, name, params)
-                bar.update()
-        else:
-            with ProcessPoolExecutor(
-                max_workers=min(params.workers, len(names)), initializer=_init_worker
-            ) as pool:
-                futures = {pool.submit(write_sequence, tmp, n, params): n for n in names}
-                for fut in as_completed(futures):
-                    reports[futures[fut]] = fut.result()
-                    bar.update()
-        bar.close()
-    return [reports[n] for n in names]
+        reports = run_jobs(
+            functools.partial(write_sequence, tmp, params=params),
+            names,
+            params.workers,
+            desc=f"synthesize {h}x{w}",
+        )
+    return reports
