@@ -1,4 +1,4 @@
-"""Apply a params profile overlay to params.yaml: ``python pipeline/apply_profile.py profiles/X.yaml``.
+"""Apply a params profile overlay: ``python pipeline/apply_profile.py profiles/X.yaml``.
 
 Writes the merged, validated result to params.yaml (or ``--out``). Comments of params.yaml are not
 kept in the output; use ``--out`` to write a copy instead of editing the documented file in place.
