@@ -5,18 +5,26 @@ synth:                      # synthetic raw-thermal ViViD-layout source (stage: 
   seed: 0                   # master seed; each sequence derives its own seed from it and its name
   height: 256               # rendered thermal height (px)
   width: 320                # rendered thermal width (px)
-  frames_per_sequence: 60   # raw frames per sequence before extract's speed subsampling
-  num_val_sequences: 2      # extra validation-only sequences per scene type
+  frames_per_sequence:      # raw frames per sequence, per scene type, before extract's speed subsampling
+    indoor: 64              # (>= 44 kept at extract.min_speed 0.15: groups t±5 and 5-frame snippets fit)
+    outdoor: 64
+  fps: 10.0                 # frame rate (Hz): frame i is at time i/fps; avg_velocity is in m/s
+  num_val_sequences: 2      # extra validation-only sequences per scene type (indoor_val1, ...)
+  netd: 0.05                # temporal noise, kelvin (NETD ~50 mK); fixed-pattern noise scales with it
+  blur_sigma: 0.7           # optics PSF, Gaussian standard deviation in pixels (0: none)
+  depth_range:              # GT depth sensor range (m); farther surfaces get depth 0 (no measurement)
+    indoor: 20.0
+    outdoor: 100.0
   workers: 2                # parallel processes over sequences
 
 extract:                    # raw ViViD layout -> processed layout (stage: extract)
   raw_root: data/raw/synthetic  # raw ViViD-layout root (or an already-processed ViViD root); point at the real dataset here
   height: 256               # processed thermal height (px); K is scaled accordingly
   width: 320                # processed thermal width (px)
-  min_speed: 0.15           # keep a frame once the cumulative speed since the last kept one passes this (upstream)
-  protocol: default         # default: validate on val-only sequences; paper: upstream's val lists (test sequences)
-  well_lit_frames: null     # optional path to a frame list of the well-lit part of indoor_robust_varying
-  workers: 2                # parallel processes over sequences
+  min_speed: 0.15           # keep a frame once the sum of avg_velocity values since the last kept one exceeds this (upstream: 0.15)
+  protocol: default         # default: validate on <scene>_val* sequences, else on one held-out training sequence; paper: upstream's val lists (test sequences)
+  well_lit_frames: null     # optional path to a frame list (numbers or stems) of the well-lit part of indoor_robust_varying -> sequence indoor_robust_varying_lit
+  workers: 2                # parallel processes over sequences (1: in-process)
 
 mapping:                    # group-wise thermal mapping cache (stage: map)
   method: tctr_lde          # tctr_lde (paper) | tctr | raw | local_window | per_frame
@@ -25,9 +33,9 @@ mapping:                    # group-wise thermal mapping cache (stage: map)
     indoor: 3.0
     outdoor: 2.0
   tile_grid: 8              # CLAHE tiles per side (paper: 8x8)
-  sequence_length: 3        # frames per group: target and references (upstream: 3)
+  sequence_length: 3        # frames per group, odd: target t and references t + interval*j, |j| <= (L-1)/2 (upstream: 3)
   interval: 5               # frames between target and each reference, after subsampling (upstream: 5)
-  workers: 2                # parallel processes over sequences
+  workers: 2                # parallel processes over sequences (does not change the cache: no DVC param)
 
 model:                      # shared-encoder depth and pose networks
   encoder: resnet18         # resnet18 (paper) | resnet50
@@ -44,30 +52,35 @@ loss:                       # self-supervised loss, Eq. (3)-(9)
   with_auto_mask: true      # M_sp static-pixel mask
   num_scales: 1             # decoder scales used in the loss (upstream: 1)
   padding_mode: zeros       # grid_sample padding for warping: zeros | border
-  min_valid_fraction: 0.05  # below this fraction of valid pixels a term is reported as degenerate
+  mean_over: valid_points   # denominator of L_rec, L_gc: valid_points = |V_p| (Eq. 7, 9) | masked_points = |V_p & M_sp| (upstream code)
+  min_valid_fraction: 0.05  # a pair term with fewer valid pixels than this fraction is counted as degenerate (logged)
+  silog_lambda: 0.5         # supervised mode: scale-invariant log loss weight (Eigen et al. 2014: 0.5; 1 = fully scale invariant)
 
-train:                      # training loop (stage: train)
-  mode: self_supervised     # self_supervised (paper) | supervised (GT depth upper bound)
+train:                      # training loop (stage: train); paper setup: profiles/paper.yaml, docs/training.md
+  mode: self_supervised     # self_supervised (paper, Eq. 3) | supervised (GT depth, scale-invariant log loss: upper bound)
   seed: 0                   # seeds torch, numpy and augmentation (same seed -> same metrics)
   device: auto              # auto (cuda if available) | cpu | cuda
-  height: 128               # training resolution (paper profile: 256)
+  height: 128               # training resolution, multiple of 8 (paper profile: 256); sized for the 2-core CPU budget
   width: 160                # (paper profile: 320)
   batch_size: 4             # paper: 4
   epochs: 4                 # paper: 200
-  epoch_size: 50            # iterations per epoch
+  epoch_size: 50            # iterations per epoch (0: one pass over the training groups, upstream's default)
   lr: 1.0e-4                # Adam learning rate (official code: 1e-4)
   betas: [0.9, 0.999]       # Adam betas
   weight_decay: 0.0         # Adam weight decay
   flip: true                # random horizontal flip
   max_scale_crop: 0.15      # random scale-crop up to this fraction (upstream: 15%)
-  num_workers: 0            # DataLoader workers (0: in-process; fastest on 2 cores)
-  num_val_images: 3         # validation images logged per epoch
+  num_workers: 0            # DataLoader workers (0: in-process; fastest on 2 cores; results do not depend on it)
+  num_val_images: 3         # validation frames in the per-epoch MLflow panel (raw, mapped, predicted, GT)
 
 eval:                       # depth and pose evaluation (stages: eval_depth, eval_pose)
   min_depth: 1.0e-3         # Eigen min depth
   max_depth:                # depth caps per scene type (upstream: indoor 10 m, outdoor 80 m)
     indoor: 10.0
     outdoor: 80.0
-  checkpoint: best_depth    # checkpoint used for depth evaluation
-  pose_snippet: 5           # frames per ATE/RE snippet (SfMLearner: 5)
-  num_figure_frames: 3      # frames per split in the qualitative figure
+  checkpoint: best_depth    # checkpoint used for depth evaluation: best_depth | best_pose | last
+  pose_checkpoint: best_pose  # checkpoint used for pose evaluation: best_depth | best_pose | last
+  pose_snippet: 5           # frames per ATE/RE snippet (SfMLearner: 5), stride 1
+  num_figure_frames: 3      # frames per split in the qualitative figure (Fig. 7 style)
+  batch_size: 8             # frames per forward pass during evaluation
+  device: auto              # auto (cuda if available) | cpu | cuda

@@ -36,12 +36,37 @@ class SynthParams:
     seed: int
     height: int
     width: int
-    frames_per_sequence: int
+    frames_per_sequence: dict[str, int]
+    fps: float
     num_val_sequences: int
+    netd: float
+    blur_sigma: float
+    depth_range: dict[str, float]
     workers: int
 
     def __post_init__(self) -> None:
-        _positive(height=self.height, width=self.width, frames_per_sequence=self.frames_per_sequence)
+        # Checked here, before any rendering: a bad value fails in one line naming the key.
+        if self.height < 16 or self.width < 16:
+            raise ValueError(f"height and width must be >= 16 px, got {self.height}x{self.width}")
+        for key in ("frames_per_sequence", "depth_range"):
+            table = getattr(self, key)
+            unknown = sorted(set(table) - set(SCENE_TYPES))
+            if unknown:
+                raise ValueError(
+                    f"{key}: unknown scene type {unknown[0]!r} (known: {', '.join(SCENE_TYPES)})"
+                )
+            missing = [s for s in SCENE_TYPES if s not in table]
+            if missing:
+                raise ValueError(f"{key}: missing scene type {missing[0]!r}")
+            _positive(**{f"{key}.{k}": v for k, v in table.items()})
+        _positive(fps=self.fps, workers=self.workers)
+        if self.num_val_sequences < 0:
+            raise ValueError(f"num_val_sequences must be >= 0, got {self.num_val_sequences}")
+        if self.netd < 0 or self.blur_sigma < 0:
+            raise ValueError(
+                f"netd and blur_sigma must be >= 0, got netd={self.netd}, "
+                f"blur_sigma={self.blur_sigma}"
+            )
 
 
 @dataclass(frozen=True)
@@ -57,7 +82,11 @@ class ExtractParams:
     workers: int
 
     def __post_init__(self) -> None:
-        _positive(height=self.height, width=self.width)
+        _positive(height=self.height, width=self.width, workers=self.workers)
+        if self.min_speed < 0:
+            raise ValueError(f"min_speed must be >= 0, got {self.min_speed}")
+        if not self.raw_root:
+            raise ValueError("raw_root must name a directory")
 
 
 @dataclass(frozen=True)
@@ -73,7 +102,25 @@ class MappingParams:
     workers: int
 
     def __post_init__(self) -> None:
-        _positive(n_bins=self.n_bins, tile_grid=self.tile_grid, interval=self.interval)
+        _positive(
+            n_bins=self.n_bins,
+            tile_grid=self.tile_grid,
+            interval=self.interval,
+            workers=self.workers,
+        )
+        # Groups are t + interval·j, j in [-m, m]: an odd length with the target in the middle.
+        if self.sequence_length < 3 or self.sequence_length % 2 == 0:
+            raise ValueError(f"sequence_length must be odd and >= 3, got {self.sequence_length}")
+        if set(self.clip_limit) != set(SCENE_TYPES):
+            keys = sorted(self.clip_limit)
+            raise ValueError(f"clip_limit needs exactly the keys {list(SCENE_TYPES)}, got {keys}")
+        _positive(**{f"clip_limit.{k}": v for k, v in self.clip_limit.items()})
+
+    def clip_for(self, scene: str) -> float:
+        """CLAHE clip limit ε of a scene type (paper: indoor 3, outdoor 2)."""
+        if scene not in self.clip_limit:
+            raise ValueError(f"unknown scene type {scene!r} (known: {', '.join(SCENE_TYPES)})")
+        return self.clip_limit[scene]
 
 
 @dataclass(frozen=True)
@@ -84,6 +131,9 @@ class ModelParams:
     pretrained_weights: str | None
     input_mean: float
     input_std: float
+
+    def __post_init__(self) -> None:
+        _positive(input_std=self.input_std)
 
 
 @dataclass(frozen=True)
@@ -98,7 +148,23 @@ class LossParams:
     with_auto_mask: bool
     num_scales: int
     padding_mode: Literal["zeros", "border"]
+    mean_over: Literal["valid_points", "masked_points"]
     min_valid_fraction: float
+    silog_lambda: float
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.ssim_weight <= 1.0:
+            raise ValueError(f"ssim_weight must be in [0, 1], got {self.ssim_weight}")
+        if self.lambda_gc < 0 or self.lambda_sm < 0:
+            raise ValueError(
+                f"lambda_gc, lambda_sm must be >= 0, got {self.lambda_gc}, {self.lambda_sm}"
+            )
+        if not 1 <= self.num_scales <= 4:
+            raise ValueError(f"num_scales must be in 1..4 (decoder scales), got {self.num_scales}")
+        if not 0.0 <= self.min_valid_fraction < 1.0:
+            raise ValueError(f"min_valid_fraction must be in [0, 1), got {self.min_valid_fraction}")
+        if not 0.0 <= self.silog_lambda <= 1.0:
+            raise ValueError(f"silog_lambda must be in [0, 1], got {self.silog_lambda}")
 
 
 @dataclass(frozen=True)
@@ -122,8 +188,32 @@ class TrainParams:
     num_val_images: int
 
     def __post_init__(self) -> None:
-        _positive(height=self.height, width=self.width, batch_size=self.batch_size,
-                  epochs=self.epochs, epoch_size=self.epoch_size, lr=self.lr)
+        _positive(
+            height=self.height,
+            width=self.width,
+            batch_size=self.batch_size,
+            epochs=self.epochs,
+            lr=self.lr,
+        )
+        if self.epoch_size < 0:  # 0 = one pass over the training groups (upstream's default)
+            raise ValueError(f"epoch_size must be >= 0, got {self.epoch_size}")
+        # The encoder needs sizes divisible by 8 (models.SIZE_MULTIPLE; checked there too).
+        if self.height % 8 or self.width % 8:
+            raise ValueError(
+                f"height and width must be multiples of 8, got {self.height}x{self.width}"
+            )
+        if not all(0.0 <= b < 1.0 for b in self.betas):
+            raise ValueError(f"betas must be in [0, 1), got {list(self.betas)}")
+        if self.weight_decay < 0 or self.max_scale_crop < 0:
+            raise ValueError(
+                f"weight_decay and max_scale_crop must be >= 0, got {self.weight_decay}, "
+                f"{self.max_scale_crop}"
+            )
+        if self.num_workers < 0 or self.num_val_images < 0:
+            raise ValueError(
+                f"num_workers and num_val_images must be >= 0, got {self.num_workers}, "
+                f"{self.num_val_images}"
+            )
 
 
 @dataclass(frozen=True)
@@ -133,8 +223,28 @@ class EvalParams:
     min_depth: float
     max_depth: dict[str, float]
     checkpoint: Literal["best_depth", "best_pose", "last"]
+    pose_checkpoint: Literal["best_depth", "best_pose", "last"]
     pose_snippet: int
     num_figure_frames: int
+    batch_size: int
+    device: Literal["auto", "cpu", "cuda"]
+
+    def __post_init__(self) -> None:
+        _positive(batch_size=self.batch_size)
+        if self.min_depth < 0:
+            raise ValueError(f"min_depth must be >= 0, got {self.min_depth}")
+        missing = [s for s in SCENE_TYPES if s not in self.max_depth]
+        if missing:
+            raise ValueError(f"max_depth needs a cap for every scene type, missing {missing}")
+        for scene, cap in self.max_depth.items():
+            if cap <= self.min_depth:
+                raise ValueError(
+                    f"max_depth.{scene} ({cap}) must be > min_depth ({self.min_depth})"
+                )
+        if self.pose_snippet < 2:
+            raise ValueError(f"pose_snippet must be >= 2, got {self.pose_snippet}")
+        if self.num_figure_frames < 1:
+            raise ValueError(f"num_figure_frames must be >= 1, got {self.num_figure_frames}")
 
 
 @dataclass(frozen=True)

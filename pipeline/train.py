@@ -1,0 +1,39 @@
+"""Train stage: depth and pose networks of one scene type from monocular thermal video.
+
+``python pipeline/train.py <processed_root> <cache_dir> <checkpoint_dir> --scene indoor|outdoor
+--metrics metrics/train_<scene>.json --figure docs/figures/train_<scene>.png``
+
+Network inputs are the raw frames of the processed sequences, loss images the mapped groups of
+the mapping cache (map stage); hyperparameters are ``model``, ``loss`` and ``train`` of
+params.yaml. A run killed part-way resumes from ``<checkpoint_dir>/last.pt`` on the next call.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from thermodepth.params import SCENE_TYPES, load_params
+from thermodepth.stage import run_stage
+from thermodepth.training.loop import TrainPaths, train
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("processed_root", type=Path, help="processed-layout root")
+    parser.add_argument("cache_dir", type=Path, help="mapping cache of this scene type")
+    parser.add_argument("checkpoint_dir", type=Path, help="last/best_depth/best_pose checkpoints")
+    parser.add_argument("--scene", required=True, choices=SCENE_TYPES)
+    parser.add_argument("--metrics", type=Path, required=True, help="metrics JSON to write")
+    parser.add_argument("--figure", type=Path, required=True, help="training curves PNG")
+    parser.add_argument("--params", type=Path, default=Path("params.yaml"))
+    args = parser.parse_args()
+    params = load_params(args.params)
+    paths = TrainPaths(
+        args.processed_root, args.cache_dir, args.checkpoint_dir, args.metrics, args.figure
+    )
+    train(paths, args.scene, params)
+
+
+if __name__ == "__main__":
+    run_stage(main)

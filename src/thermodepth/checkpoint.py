@@ -1,0 +1,219 @@
+"""Checkpoint save/load (format in docs/architecture.md) and model construction from a checkpoint.
+
+A checkpoint is a plain dict written with ``torch.save`` and read with ``weights_only=True``
+(no pickled classes, so a checkpoint from elsewhere cannot execute code on load)::
+
+    {"format": "thermodepth-checkpoint/1", "model": state_dict, "optimizer": state_dict,
+     "epoch": completed_epochs, "global_step": int,
+     "rng": {"torch": ByteTensor, "numpy": {...}, "python": {...}},
+     "params": config.to_dict(Params), "metrics": {...last validation...},
+     "best": {"abs_rel": float, "ate": float}}
+
+Writes are atomic (:func:`thermodepth.fileio.atomic_path`): a run killed while saving leaves the
+previous checkpoint intact, which is what makes resuming after ``kill -9`` safe.
+
+Example:
+    >>> path = "checkpoints/indoor/best_depth.pt"
+    >>> model, params = load_model(path, torch.device("cpu"))  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from thermodepth import config
+from thermodepth.config import ParamsError
+from thermodepth.fileio import atomic_path
+from thermodepth.params import Params, params_from_dict
+
+FORMAT = "thermodepth-checkpoint/1"
+CHECKPOINT_NAMES: tuple[str, ...] = ("last", "best_depth", "best_pose")
+_REQUIRED_KEYS = ("format", "model", "epoch", "global_step", "params")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, foreign or incompatible; the message is one line naming the file."""
+
+
+def checkpoint_path(checkpoint_dir: str | Path, name: str) -> Path:
+    """``<checkpoint_dir>/<name>.pt`` for ``name`` in :data:`CHECKPOINT_NAMES`."""
+    if name not in CHECKPOINT_NAMES:
+        raise ValueError(f"checkpoint name must be one of {list(CHECKPOINT_NAMES)}, got {name!r}")
+    return Path(checkpoint_dir) / f"{name}.pt"
+
+
+# --- RNG state (kept as plain types so weights_only loading accepts it) -----------------------
+def capture_rng() -> dict[str, Any]:
+    """Global RNG states of torch, numpy (legacy global) and python ``random``."""
+    # The legacy global stream is what third-party code draws from; keep it too.
+    np_state = np.random.get_state(legacy=False)  # noqa: NPY002
+    py_version, py_internal, py_gauss = random.getstate()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "bit_generator": np_state["bit_generator"],
+            "key": torch.from_numpy(np.asarray(np_state["state"]["key"], dtype=np.int64)),
+            "pos": int(np_state["state"]["pos"]),
+            "has_gauss": int(np_state["has_gauss"]),
+            "gauss": float(np_state["gauss"]),
+        },
+        "python": {"version": py_version, "internal": list(py_internal), "gauss": py_gauss},
+    }
+
+
+def restore_rng(state: dict[str, Any]) -> None:
+    """Inverse of :func:`capture_rng`."""
+    torch.set_rng_state(state["torch"])
+    np_state = state["numpy"]
+    np.random.set_state(  # noqa: NPY002
+        {
+            "bit_generator": np_state["bit_generator"],
+            "state": {
+                "key": np_state["key"].numpy().astype(np.uint32),
+                "pos": np_state["pos"],
+            },
+            "has_gauss": np_state["has_gauss"],
+            "gauss": np_state["gauss"],
+        }
+    )
+    py = state["python"]
+    random.setstate((py["version"], tuple(py["internal"]), py["gauss"]))
+
+
+# --- save / load ------------------------------------------------------------------------------
+def save_checkpoint(
+    path: str | Path,
+    *,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer | None,
+    epoch: int,
+    global_step: int,
+    params: Params,
+    metrics: dict[str, float],
+    best: dict[str, float],
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write a checkpoint atomically (temporary file + rename) and return its path.
+
+    Args:
+        epoch: number of *completed* epochs (resume continues at this epoch index).
+        metrics: the last validation metrics (plain floats).
+        best: best validation values so far, ``{"abs_rel": ..., "ate": ...}``.
+        extra: further plain entries (training stores ``history`` and input fingerprints);
+            they may not replace the format's own keys.
+    """
+    state = {
+        "format": FORMAT,
+        # state_dict tensors may live on the GPU; store them on the CPU so any machine loads them.
+        "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "optimizer": _to_cpu(optimizer.state_dict()) if optimizer is not None else None,
+        "epoch": int(epoch),
+        "global_step": int(global_step),
+        "rng": capture_rng(),
+        "params": config.to_dict(params),
+        "metrics": {k: float(v) for k, v in metrics.items()},
+        "best": {k: float(v) for k, v in best.items()},
+    }
+    clash = sorted(set(extra or {}) & set(state))
+    if clash:
+        raise ValueError(f"save_checkpoint: extra entries {clash} clash with the format's keys")
+    state.update(extra or {})
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+    return path
+
+
+def _to_cpu(obj: Any) -> Any:
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: _to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_to_cpu(v) for v in obj]
+    return obj
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read and check a checkpoint dict (``weights_only=True``); problems are one-line errors."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found (run the train stage first)")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # any unpickling failure means "not one of ours"
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(
+            f"{path}: not a thermodepth checkpoint (cannot be read with weights_only=True: {first})"
+        ) from None
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        found = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise CheckpointError(
+            f"{path}: not a thermodepth checkpoint (format {found!r}, expected {FORMAT!r})"
+        )
+    missing = [k for k in _REQUIRED_KEYS if k not in state]
+    if missing:
+        raise CheckpointError(f"{path}: incomplete checkpoint (missing {', '.join(missing)})")
+    return state
+
+
+def checkpoint_params(state: dict[str, Any], path: str | Path) -> Params:
+    """The resolved :class:`Params` stored in a checkpoint (one-line error on a schema change)."""
+    try:
+        return params_from_dict(state["params"], source=f"{path} (stored params)")
+    except ParamsError as err:
+        raise CheckpointError(
+            f"{err} — the checkpoint was written by an incompatible version"
+        ) from None
+
+
+def load_state_strict(
+    model: torch.nn.Module, state_dict: dict[str, torch.Tensor], path: str | Path
+) -> None:
+    """``model.load_state_dict(strict=True)`` with a one-line summary of any mismatch."""
+    own = model.state_dict()
+    missing = [k for k in own if k not in state_dict]
+    unexpected = [k for k in state_dict if k not in own]
+    shape = [
+        k for k in own if k in state_dict and tuple(own[k].shape) != tuple(state_dict[k].shape)
+    ]
+    if missing or unexpected or shape:
+        parts = []
+        if missing:
+            parts.append(f"{len(missing)} missing keys (e.g. {missing[0]})")
+        if unexpected:
+            parts.append(f"{len(unexpected)} unexpected keys (e.g. {unexpected[0]})")
+        if shape:
+            k = shape[0]
+            parts.append(
+                f"{len(shape)} shape mismatches (e.g. {k}: checkpoint {tuple(state_dict[k].shape)}"
+                f" vs model {tuple(own[k].shape)})"
+            )
+        raise CheckpointError(f"{path}: architecture mismatch: {'; '.join(parts)}")
+    model.load_state_dict(state_dict, strict=True)
+
+
+def load_model(path: str | Path, device: torch.device) -> tuple[Any, Params]:
+    """Rebuild the :class:`~thermodepth.models.DepthPoseNet` stored in ``path`` (eval mode).
+
+    The network is constructed from the checkpoint's own ``model`` params (not the current
+    params.yaml), so a checkpoint always loads into the architecture it was trained with.
+
+    Returns:
+        ``(model, params)``: the network on ``device`` in eval mode, and the stored params.
+    """
+    from thermodepth.models import DepthPoseNet  # the networks module is heavy; import on use
+
+    state = load_checkpoint(path)
+    params = checkpoint_params(state, path)
+    # Never read the ImageNet file here: the checkpoint provides every weight.
+    model = DepthPoseNet(params.model, load_pretrained=False)
+    load_state_strict(model, state["model"], path)
+    model.to(device)
+    model.eval()
+    return model, params

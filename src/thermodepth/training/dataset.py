@@ -1,0 +1,298 @@
+"""Training samples: 3-frame groups of raw network inputs and mapped loss images, with augmentation.
+
+The network sees the *raw* thermal frames (``raw_to_input``, paper Fig. 4); the losses see the
+group-wise mapped frames from the mapping cache (TCTR + LDE, written by the map stage). Both go
+through the *same* random flip / scale-crop / resize, and the intrinsics follow every step.
+
+Determinism: each sample is drawn with its own ``numpy.random.Generator`` seeded from
+``(seed, epoch, index)`` — the sampler hands the dataset ``(epoch, index)`` keys — so the
+augmentation of a sample depends neither on the order of loading nor on which DataLoader worker
+loads it, and a resumed run sees exactly the batches of an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from thermodepth.data.preprocess import raw_to_input, resize_thermal
+from thermodepth.data.processed import ProcessedSequence, load_sequence
+from thermodepth.mapcache import MappingCache
+
+# Distinct stream tags so the sampler's and the augmentation's generators never coincide.
+_STREAM_SAMPLER = 1
+_STREAM_AUGMENT = 2
+
+Mapper = Callable[[np.ndarray], np.ndarray]
+"""On-the-fly mapping: raw group uint16 ``[L, H, W]`` → uint8 ``[L, H, W]`` (benchmarks only)."""
+
+
+@dataclass(frozen=True)
+class Augmentation:
+    """Geometric augmentation and output size (from :class:`~thermodepth.params.TrainParams`).
+
+    ``flip``: random horizontal flip with probability 1/2. ``max_scale_crop``: upstream's
+    ``RandomScaleCrop`` — scale up by independent factors ``s_x, s_y ∈ [1, 1 + max_scale_crop]``
+    and crop back to the original size at a random offset — realised here as cropping a window of
+    ``(H / s_y, W / s_x)`` pixels and resizing it once, straight to ``(height, width)`` (one
+    resampling instead of two). ``enabled=False`` only resizes (validation).
+    """
+
+    height: int
+    width: int
+    flip: bool
+    max_scale_crop: float
+    enabled: bool = True
+
+
+def flip_intrinsics(K: np.ndarray, width: int) -> np.ndarray:
+    """K after a horizontal flip of a ``width``-pixel image: ``c_x ← (width − 1) − c_x``.
+
+    Pixel centres sit at integer coordinates (docs/architecture.md), so column ``x`` moves to
+    ``width − 1 − x``; upstream's ``w − c_x`` assumes pixel *edges* at integers (half a pixel off).
+    """
+    out = K.copy()
+    out[0, 2] = (width - 1) - out[0, 2]
+    return out
+
+
+def crop_resize_intrinsics(
+    K: np.ndarray, x0: int, y0: int, crop_w: int, crop_h: int, width: int, height: int
+) -> np.ndarray:
+    """K after cropping the window ``[y0:y0+crop_h, x0:x0+crop_w]`` and resizing it to
+    ``(height, width)``: shift the principal point, then scale about pixel edges
+    (``c' = (c + ½)·s − ½``, ``f' = f·s``), the convention of ``cv2.resize``.
+    """
+    sx, sy = width / crop_w, height / crop_h
+    out = K.astype(np.float64).copy()
+    out[0, 2] -= x0
+    out[1, 2] -= y0
+    out[0, 0] *= sx
+    out[0, 1] *= sx
+    out[1, 1] *= sy
+    out[0, 2] = (out[0, 2] + 0.5) * sx - 0.5
+    out[1, 2] = (out[1, 2] + 0.5) * sy - 0.5
+    return out
+
+
+@dataclass(frozen=True)
+class CropWindow:
+    """The random part of one sample's augmentation."""
+
+    flip: bool
+    x0: int
+    y0: int
+    crop_w: int
+    crop_h: int
+
+
+def draw_window(rng: np.random.Generator, aug: Augmentation, height: int, width: int) -> CropWindow:
+    """Draw flip and scale-crop for an image of ``(height, width)`` (same for all group frames)."""
+    if not aug.enabled:
+        return CropWindow(False, 0, 0, width, height)
+    flip = bool(aug.flip and rng.random() < 0.5)
+    scale_x, scale_y = rng.uniform(1.0, 1.0 + aug.max_scale_crop, size=2)
+    crop_w = min(width, max(1, round(width / scale_x)))
+    crop_h = min(height, max(1, round(height / scale_y)))
+    x0 = int(rng.integers(0, width - crop_w + 1))
+    y0 = int(rng.integers(0, height - crop_h + 1))
+    return CropWindow(flip, x0, y0, crop_w, crop_h)
+
+
+def apply_window(
+    frames: np.ndarray, window: CropWindow, height: int, width: int, nearest: bool = False
+) -> np.ndarray:
+    """Flip, crop and resize ``frames [L, H, W]`` to ``[L, height, width]``, keeping the dtype.
+
+    Resizing is :func:`~thermodepth.data.preprocess.resize_thermal` (the one used at inference,
+    so un-augmented training inputs equal ``predict``'s); ``nearest=True`` is for GT depth
+    (0 = no measurement must not be averaged into valid depth).
+    """
+    if frames.ndim != 3:
+        raise ValueError(f"apply_window: expected [L, H, W], got shape {frames.shape}")
+    if window.flip:
+        frames = frames[:, :, ::-1]
+    frames = frames[:, window.y0 : window.y0 + window.crop_h, window.x0 : window.x0 + window.crop_w]
+    out = np.empty((frames.shape[0], height, width), dtype=frames.dtype)
+    for i, frame in enumerate(frames):
+        frame = np.ascontiguousarray(frame)
+        if nearest:
+            out[i] = cv2.resize(frame, (width, height), interpolation=cv2.INTER_NEAREST)
+        else:
+            out[i] = resize_thermal(frame, height, width)
+    return out
+
+
+def window_intrinsics(
+    K: np.ndarray, window: CropWindow, src_w: int, height: int, width: int
+) -> np.ndarray:
+    """The intrinsics matching :func:`apply_window` (flip first, then crop and resize)."""
+    if window.flip:
+        K = flip_intrinsics(K, src_w)
+    return crop_resize_intrinsics(
+        K, window.x0, window.y0, window.crop_w, window.crop_h, width, height
+    )
+
+
+class GroupDataset(torch.utils.data.Dataset):
+    """3-frame (``sequence_length``) groups of one split, from processed data + mapping cache.
+
+    Keys are ``(epoch, index)`` tuples (see :class:`EpochSampler`); ``index`` runs over all
+    groups of the split's sequences in the cache, in sequence order.
+
+    **Batch schema** (one sample; the default collate adds a leading batch dimension ``B``):
+
+    ``"inputs"``  float32 ``[L, 1, h, w]`` — network inputs, ``raw_to_input(raw, model.input_mean,
+                  model.input_std)`` of the raw frames, time order (target in the middle).
+    ``"images"``  float32 ``[L, 1, h, w]`` — loss images, the cached mapped group / 255 in [0, 1].
+    ``"K"``       float32 ``[3, 3]`` — intrinsics of the augmented ``h × w`` images.
+    ``"depth"``   float32 ``[1, h, w]`` — GT z-depth of the target in metres, 0 = no measurement
+                  (only when ``with_depth``; nearest-neighbour resized).
+    ``"sequence"``int — position of the sample's sequence in :attr:`sequences`.
+    ``"group"``   int — group number inside that sequence.
+
+    ``h, w`` = ``train.height, train.width``; ``L`` = ``mapping.sequence_length``.
+    """
+
+    def __init__(
+        self,
+        sequences: Sequence[ProcessedSequence],
+        cache: MappingCache,
+        augmentation: Augmentation,
+        input_mean: float,
+        input_std: float,
+        seed: int,
+        with_depth: bool = False,
+        mapper: Mapper | None = None,
+    ) -> None:
+        self.sequences = list(sequences)
+        self.cache = cache
+        self.augmentation = augmentation
+        self.input_mean = input_mean
+        self.input_std = input_std
+        self.seed = seed
+        self.with_depth = with_depth
+        self.mapper = mapper
+        self._groups = [cache.groups(s.name) for s in self.sequences]
+        self._index = [np.asarray(cache.index(s.name), dtype=np.int64) for s in self.sequences]
+        self._items: list[tuple[int, int]] = []
+        for si, (groups, index) in enumerate(zip(self._groups, self._index, strict=True)):
+            if groups.shape[0] != index.shape[0]:
+                raise ValueError(
+                    f"mapping cache: {self.sequences[si].name}: {groups.shape[0]} groups but"
+                    f" {index.shape[0]} index rows"
+                )
+            if index.size and index.max() >= len(self.sequences[si]):
+                raise ValueError(
+                    f"mapping cache: {self.sequences[si].name}: frame position {index.max()}"
+                    f" beyond the {len(self.sequences[si])} processed frames (stale cache?)"
+                )
+            self._items.extend((si, g) for g in range(groups.shape[0]))
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def rng(self, epoch: int, index: int) -> np.random.Generator:
+        """The generator of one sample's augmentation."""
+        return np.random.default_rng([self.seed, _STREAM_AUGMENT, epoch, index])
+
+    def __getitem__(self, key: tuple[int, int]) -> dict[str, torch.Tensor | int]:
+        epoch, index = key
+        si, g = self._items[index]
+        seq = self.sequences[si]
+        positions = self._index[si][g]
+        raw = np.stack([seq.read_thermal(int(p)) for p in positions])  # uint16 [L, H, W]
+        mapped = self.mapper(raw) if self.mapper is not None else np.asarray(self._groups[si][g])
+        if mapped.shape != raw.shape:
+            raise ValueError(
+                f"mapping cache: {seq.name} group {g}: mapped {mapped.shape} vs raw {raw.shape}"
+                " (cache written at another processed size?)"
+            )
+        src_h, src_w = raw.shape[1:]
+        aug = self.augmentation
+        window = draw_window(self.rng(epoch, index), aug, src_h, src_w)
+        # Resize the raw counts, then normalize: the order of predict.prepare_inputs.
+        inputs = raw_to_input(
+            apply_window(raw, window, aug.height, aug.width), self.input_mean, self.input_std
+        )
+        images = apply_window(mapped.astype(np.float32) / 255.0, window, aug.height, aug.width)
+        K = window_intrinsics(seq.K, window, src_w, aug.height, aug.width)
+        sample: dict[str, torch.Tensor | int] = {
+            "inputs": torch.from_numpy(inputs[:, None]),
+            "images": torch.from_numpy(images[:, None]),
+            "K": torch.from_numpy(K.astype(np.float32)),
+            "sequence": si,
+            "group": g,
+        }
+        if self.with_depth:
+            target = int(positions[len(positions) // 2])
+            depth = apply_window(
+                seq.read_depth(target)[None], window, aug.height, aug.width, nearest=True
+            )
+            sample["depth"] = torch.from_numpy(depth)
+        return sample
+
+
+class EpochSampler(torch.utils.data.Sampler[tuple[int, int]]):
+    """``samples_per_epoch`` keys ``(epoch, index)``: shuffled passes over the dataset,
+    concatenated as needed, drawn from a generator seeded by ``(seed, epoch)``."""
+
+    def __init__(self, dataset_size: int, samples_per_epoch: int, seed: int, epoch: int) -> None:
+        if dataset_size <= 0:
+            raise ValueError("EpochSampler: the dataset is empty")
+        self.dataset_size = dataset_size
+        self.samples_per_epoch = samples_per_epoch
+        self.seed = seed
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.samples_per_epoch
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        rng = np.random.default_rng([self.seed, _STREAM_SAMPLER, self.epoch])
+        passes = -(-self.samples_per_epoch // self.dataset_size)
+        order = np.concatenate([rng.permutation(self.dataset_size) for _ in range(passes)])
+        return iter((self.epoch, int(i)) for i in order[: self.samples_per_epoch])
+
+
+def worker_init(worker_id: int) -> None:
+    """DataLoader ``worker_init_fn``: seed numpy/python in workers from torch's per-worker seed.
+
+    Sample augmentation does not use these (it has its own per-sample generator); this only
+    keeps any other library randomness in workers reproducible.
+    """
+    import random
+
+    seed = torch.initial_seed() % 2**32
+    np.random.seed(seed)  # noqa: NPY002 (the legacy global stream of third-party code)
+    random.seed(seed)
+
+
+def make_loader(
+    dataset: GroupDataset,
+    batch_size: int,
+    samples_per_epoch: int,
+    seed: int,
+    epoch: int,
+    num_workers: int,
+) -> torch.utils.data.DataLoader:
+    """The DataLoader of one epoch (``samples_per_epoch`` samples, last partial batch kept off)."""
+    sampler = EpochSampler(len(dataset), samples_per_epoch, seed, epoch)
+    return torch.utils.data.DataLoader(
+        dataset,
+        batch_size=batch_size,
+        sampler=sampler,
+        num_workers=num_workers,
+        worker_init_fn=worker_init if num_workers > 0 else None,
+        drop_last=True,
+    )
+
+
+def processed_sequences(root: str | Path, names: Sequence[str]) -> list[ProcessedSequence]:
+    """Open the named processed sequences (validated by :mod:`thermodepth.data.processed`)."""
+    return [load_sequence(root, n) for n in names]

@@ -1,0 +1,110 @@
+"""Training figures: loss / validation curves (``docs/figures/train_<scene>.png``) and the
+per-epoch validation panel (raw input, mapped loss image, predicted depth, GT) logged to MLflow."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.ticker import MaxNLocator
+
+from thermodepth.fileio import atomic_path
+from thermodepth.training.validation import ValidationImage
+from thermodepth.viz import colorize_depth, disparity_range, gray_to_rgb
+
+
+def save_figure(fig: plt.Figure, path: str | Path) -> Path:
+    """Write ``fig`` as PNG atomically and close it."""
+    path = Path(path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=100)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def _raw_display(raw: np.ndarray) -> np.ndarray:
+    """Raw counts stretched to uint8 for display only (1st–99th percentile)."""
+    lo, hi = np.percentile(raw, [1.0, 99.0])
+    scaled = np.clip((raw.astype(np.float64) - lo) / max(hi - lo, 1.0), 0.0, 1.0)
+    return (scaled * 255.0 + 0.5).astype(np.uint8)
+
+
+def save_validation_panel(
+    images: Sequence[ValidationImage], preds: Sequence[np.ndarray], path: str | Path, title: str
+) -> Path:
+    """One row per frame: raw input, mapped loss image, predicted depth, GT depth."""
+    if not images or len(images) != len(preds):
+        raise ValueError("save_validation_panel: need one prediction per validation image")
+    h, w = images[0].gt.shape
+    fig, axes = plt.subplots(
+        len(images), 4, figsize=(4 * 2.4 * w / h, 2.4 * len(images) + 0.5), squeeze=False
+    )
+    names = ("raw input", "mapped (loss)", "predicted depth", "GT depth")
+    for r, (image, pred) in enumerate(zip(images, preds, strict=True)):
+        rng = disparity_range(image.gt)
+        panels = (
+            gray_to_rgb(_raw_display(image.raw)),
+            gray_to_rgb(image.mapped),
+            colorize_depth(pred, rng, invalid_black=False),
+            colorize_depth(image.gt, rng),
+        )
+        for c, panel in enumerate(panels):
+            ax = axes[r, c]
+            ax.imshow(panel)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if r == 0:
+                ax.set_title(names[c], fontsize=9)
+        axes[r, 0].set_ylabel(image.label, fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def save_training_curves(
+    epochs: Sequence[Mapping[str, float]],
+    step_loss: np.ndarray,
+    path: str | Path,
+    title: str,
+    loss_label: str = "training loss (Eq. 3)",
+) -> Path:
+    """Three panels: per-iteration loss, validation AbsRel vs. the constant baseline, ATE.
+
+    Args:
+        epochs: one record per epoch with ``epoch``, ``abs_rel``, ``baseline_abs_rel``, ``ate``.
+        step_loss: ``[global_step]`` total training loss per iteration.
+    """
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    steps = np.arange(1, len(step_loss) + 1)
+    axes[0].plot(steps, step_loss, lw=0.6, alpha=0.5, label="iteration")
+    if len(step_loss) >= 5:
+        k = max(1, len(step_loss) // 20)
+        smooth = np.convolve(step_loss, np.ones(k) / k, mode="valid")
+        axes[0].plot(steps[k - 1 :], smooth, lw=1.5, label=f"mean of {k}")
+    axes[0].set_xlabel("iteration")
+    axes[0].set_ylabel(loss_label)
+    axes[0].legend(fontsize=8)
+    ep = [int(e["epoch"]) for e in epochs]
+    axes[1].plot(ep, [e["abs_rel"] for e in epochs], "o-", label="model")
+    axes[1].plot(ep, [e["baseline_abs_rel"] for e in epochs], "k--", label="constant depth")
+    axes[1].set_xlabel("epoch")
+    axes[1].set_ylabel("val AbsRel (median-scaled)")
+    axes[1].legend(fontsize=8)
+    axes[2].plot(ep, [e["ate"] for e in epochs], "o-")
+    axes[2].set_xlabel("epoch")
+    axes[2].set_ylabel("val ATE (5-frame)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    for ax in axes[1:]:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path)

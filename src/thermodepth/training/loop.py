@@ -1,0 +1,483 @@
+"""The training loop of the train stage: self-supervised (paper) or supervised (upper bound).
+
+One call, :func:`train`, does a whole stage execution: resume or start fresh, ``train.epochs`` ×
+``train.epoch_size`` iterations of Adam on the total loss Eq. (3), per-epoch validation,
+``last`` / ``best_depth`` / ``best_pose`` checkpoints, MLflow logging, and the stage outputs
+``metrics/train_<scene>.json`` and ``docs/figures/train_<scene>.png``.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from tqdm import tqdm
+
+from thermodepth import config, tracking
+from thermodepth.checkpoint import checkpoint_path, load_state_strict, restore_rng, save_checkpoint
+from thermodepth.data.layout import PROC_CAM, PROC_POSES, read_split, split_file
+from thermodepth.data.processed import ProcessedSequence
+from thermodepth.fileio import write_json
+from thermodepth.losses import compute_losses, supervised_loss
+from thermodepth.mapcache import MANIFEST, MappingCache, open_cache
+from thermodepth.models import DepthPoseNet
+from thermodepth.params import Params
+from thermodepth.stage import StageError
+from thermodepth.training.dataset import (
+    Augmentation,
+    GroupDataset,
+    make_loader,
+    processed_sequences,
+)
+from thermodepth.training.figures import save_training_curves, save_validation_panel
+from thermodepth.training.resume import code_fingerprint, decide_resume, fingerprint_files
+from thermodepth.training.validation import Validator
+
+# Validation metrics kept per epoch, logged and plotted (depth: Eigen; pose: 5-frame ATE/RE).
+_VAL_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "ate", "re")
+
+
+@dataclass(frozen=True)
+class TrainPaths:
+    """Inputs and outputs of one train stage execution (the paths of dvc.yaml's cmd/outs)."""
+
+    processed_root: Path
+    cache_dir: Path
+    checkpoint_dir: Path
+    metrics_path: Path
+    figure_path: Path
+
+
+@dataclass
+class TrainState:
+    """Counters and history carried by ``last.pt`` across a resume."""
+
+    epoch: int = 0
+    global_step: int = 0
+    best: dict[str, float] = field(
+        default_factory=lambda: {
+            "abs_rel": math.inf,
+            "ate": math.inf,
+            "abs_rel_epoch": 0,
+            "ate_epoch": 0,
+        }
+    )
+    epochs: list[dict[str, float]] = field(default_factory=list)
+    step_loss: list[float] = field(default_factory=list)
+    metrics: dict[str, float] = field(default_factory=dict)
+
+
+def select_device(choice: str) -> torch.device:
+    """``train.device``: ``auto`` = CUDA when available, else CPU; ``cuda`` requires CUDA."""
+    if choice == "cpu":
+        return torch.device("cpu")
+    if choice == "cuda":
+        if not torch.cuda.is_available():
+            raise StageError("params.yaml: train.device is 'cuda' but no CUDA device is available")
+        return torch.device("cuda")
+    if choice == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    raise ValueError(f"train.device must be auto, cpu or cuda, got {choice!r}")
+
+
+def seed_everything(seed: int) -> None:
+    """Seed the global generators (model initialisation draws from torch's)."""
+    import random
+
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)  # noqa: NPY002 (the legacy stream of third-party code)
+    random.seed(seed)
+
+
+def data_fingerprint(paths: TrainPaths, scene: str, sequences: list[ProcessedSequence]) -> str:
+    """Cheap identity of the inputs: cache manifest and index files, split files, poses and
+    intrinsics of the sequences used (frame contents are implied by the cache's provenance)."""
+    files = [paths.cache_dir / MANIFEST, *sorted(paths.cache_dir.glob("*.index.npy"))]
+    files += [split_file(paths.processed_root, s, scene) for s in ("train", "val")]
+    for seq in sequences:
+        files += [seq.path / PROC_POSES, seq.path / PROC_CAM]
+    return fingerprint_files(files)
+
+
+def _dvc_input_hashes(project_root: Path, inputs: list[Path]) -> dict[str, str]:
+    """md5 of each input as the *upstream* stage's outs in dvc.lock (current while we run,
+    unlike this stage's own deps entry, which DVC rewrites only after we finish)."""
+    try:
+        lock = yaml.safe_load((project_root / "dvc.lock").read_text())
+        stages = lock["stages"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return {}
+    wanted = {}
+    for p in inputs:
+        try:
+            wanted[str(p.resolve().relative_to(project_root.resolve()))] = p
+        except ValueError:
+            continue
+    out = {}
+    for stage in stages.values():
+        for entry in stage.get("outs", []) if isinstance(stage, dict) else []:
+            if isinstance(entry, dict) and entry.get("path") in wanted and "md5" in entry:
+                out[f"dvc.input.{entry['path']}"] = str(entry["md5"])
+    return out
+
+
+def _batch_to(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
+    return {
+        k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()
+    }
+
+
+def train_step(
+    model: DepthPoseNet,
+    optimizer: torch.optim.Optimizer,
+    batch: dict[str, Any],
+    params: Params,
+) -> dict[str, float]:
+    """One optimisation step on a batch of :class:`~thermodepth.training.dataset.GroupDataset`.
+
+    Each frame of the group is encoded once and its features feed both the depth decoder and
+    the pose decoder (``DepthPoseNet.predict_group``); upstream ran the encoder 11 times.
+
+    Returns:
+        detached floats: ``loss`` and its terms, ``valid_fraction``, ``valid_pixels``,
+        ``degenerate_terms`` (see :class:`thermodepth.losses.LossTerms`).
+    """
+    inputs, images, K = batch["inputs"], batch["images"], batch["K"]
+    if inputs.ndim != 5 or inputs.shape[2] != 1:
+        raise ValueError(f"train_step: inputs must be [B, L, 1, h, w], got {tuple(inputs.shape)}")
+    length = inputs.shape[1]
+    t = length // 2
+    refs = [i for i in range(length) if i != t]
+    if params.train.mode == "supervised":
+        disps = model.depth(model.encode(inputs[:, t]))
+        terms: Any = supervised_loss([1.0 / d for d in disps], batch["depth"], params.loss)
+    else:
+        pred = model.predict_group(inputs[:, t], [inputs[:, i] for i in refs])
+        terms = compute_losses(
+            images[:, t],
+            [images[:, i] for i in refs],
+            pred.tgt_depths,
+            pred.ref_depths,
+            pred.poses,
+            pred.poses_inv,
+            K,
+            params.loss,
+        )
+    if not torch.isfinite(terms.total):
+        raise StageError(f"training: non-finite loss ({float(terms.total)}); check lr and inputs")
+    optimizer.zero_grad(set_to_none=True)
+    terms.total.backward()
+    optimizer.step()
+    out = terms.log_dict()
+    out["valid_pixels"] = float(terms.valid_pixels)
+    return out
+
+
+def _make_model(params: Params, device: torch.device) -> tuple[DepthPoseNet, torch.optim.Adam]:
+    model = DepthPoseNet(params.model).to(device)
+    optimizer = torch.optim.Adam(
+        model.parameters(),
+        lr=params.train.lr,
+        betas=params.train.betas,
+        weight_decay=params.train.weight_decay,
+    )
+    return model, optimizer
+
+
+def _restore(
+    state: dict[str, Any], model: DepthPoseNet, optimizer: torch.optim.Optimizer, path: Path
+) -> TrainState:
+    load_state_strict(model, state["model"], path)
+    if state.get("optimizer") is not None:
+        optimizer.load_state_dict(state["optimizer"])
+    restore_rng(state["rng"])
+    history = state.get("history", {})
+    return TrainState(
+        epoch=int(state["epoch"]),
+        global_step=int(state["global_step"]),
+        best=dict(state["best"]),
+        epochs=[dict(e) for e in history.get("epochs", [])],
+        step_loss=[float(x) for x in history.get("step_loss", torch.zeros(0)).tolist()],
+        metrics=dict(state.get("metrics", {})),
+    )
+
+
+def _save_all(
+    paths: TrainPaths,
+    model: DepthPoseNet,
+    optimizer: torch.optim.Optimizer,
+    params: Params,
+    st: TrainState,
+    improved: dict[str, bool],
+    fingerprints: dict[str, str],
+) -> None:
+    """best_* first, last.pt last: a kill in between re-runs the epoch and rewrites the same."""
+    extra = {
+        **fingerprints,
+        "history": {
+            "epochs": st.epochs,
+            "step_loss": torch.tensor(st.step_loss, dtype=torch.float64),
+        },
+    }
+    common = {
+        "model": model,
+        "epoch": st.epoch,
+        "global_step": st.global_step,
+        "params": params,
+        "metrics": st.metrics,
+        "best": st.best,
+        "extra": extra,
+    }
+    for name, key in (("best_depth", "abs_rel"), ("best_pose", "ate")):
+        if improved[key]:
+            save_checkpoint(checkpoint_path(paths.checkpoint_dir, name), optimizer=None, **common)
+    save_checkpoint(checkpoint_path(paths.checkpoint_dir, "last"), optimizer=optimizer, **common)
+
+
+def _open_inputs(
+    paths: TrainPaths, scene: str, params: Params
+) -> tuple[MappingCache, list[ProcessedSequence], list[ProcessedSequence]]:
+    cache = open_cache(paths.cache_dir)
+    cache.check_params(params.mapping, scene)
+    train_names = cache.sequences_in("train")
+    if not train_names:
+        raise StageError(f"{paths.cache_dir}: no training sequences in the mapping cache")
+    val_names = read_split(paths.processed_root, "val", scene)
+    train_seqs = processed_sequences(paths.processed_root, train_names)
+    val_seqs = processed_sequences(paths.processed_root, val_names)
+    return cache, train_seqs, val_seqs
+
+
+def _epoch_record(
+    epoch: int, train_means: dict[str, float], val: dict[str, float], baseline: dict[str, float]
+) -> dict[str, float]:
+    record = {"epoch": float(epoch)}
+    record.update(
+        {f"train_{k}" if not k.startswith("loss") else k: v for k, v in train_means.items()}
+    )
+    record.update({k: float(val[k]) for k in _VAL_KEYS})
+    record["baseline_abs_rel"] = float(baseline["abs_rel"])
+    return record
+
+
+def train(
+    paths: TrainPaths,
+    scene: str,
+    params: Params,
+    *,
+    project_root: Path | None = None,
+    stop_after_epoch: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run (or resume) training of one scene type and write the stage outputs.
+
+    Args:
+        paths: processed data, mapping cache, checkpoint folder, metrics JSON, curves PNG.
+        scene: ``indoor`` or ``outdoor``.
+        params: the resolved params.yaml.
+        project_root: for MLflow and dvc.lock (default: :func:`tracking.find_project_root`).
+        stop_after_epoch: test hook — return right after the checkpoint of this epoch is written,
+            as if the process had been killed there (no final outputs).
+        progress: show tqdm bars.
+
+    Returns:
+        The metrics written to ``paths.metrics_path`` (empty when stopped early).
+    """
+    tp = params.train
+    device = select_device(tp.device)
+    root = Path(project_root) if project_root is not None else tracking.find_project_root()
+    cache, train_seqs, val_seqs = _open_inputs(paths, scene, params)
+    fingerprints = {
+        "data_fingerprint": data_fingerprint(paths, scene, train_seqs + val_seqs),
+        "code_fingerprint": code_fingerprint(),
+    }
+    decision = decide_resume(paths.checkpoint_dir, params, scene, fingerprints["data_fingerprint"])
+    print(f"train {scene}: {decision.message}")
+    paths.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+
+    seed_everything(tp.seed)
+    model, optimizer = _make_model(params, device)
+    st = TrainState()
+    if decision.state is not None:
+        st = _restore(
+            decision.state, model, optimizer, checkpoint_path(paths.checkpoint_dir, "last")
+        )
+
+    dataset = GroupDataset(
+        train_seqs,
+        cache,
+        Augmentation(tp.height, tp.width, tp.flip, tp.max_scale_crop),
+        params.model.input_mean,
+        params.model.input_std,
+        seed=tp.seed,
+        with_depth=tp.mode == "supervised",
+    )
+    # epoch_size 0: one pass over the training groups per epoch (upstream's --epoch-size 0).
+    iterations = tp.epoch_size or max(1, len(dataset) // tp.batch_size)
+    validator = Validator(val_seqs, params, scene, cache)
+    baseline = validator.constant_baseline
+    print(
+        f"train {scene}: {len(dataset)} training groups from {len(train_seqs)} sequences, "
+        f"{baseline['n_images']} validation frames from {len(val_seqs)} sequences, "
+        f"device {device}; "
+        f"constant-depth baseline AbsRel {baseline['abs_rel']:.4f}"
+    )
+
+    tags = {
+        "scene": scene,
+        "mode": tp.mode,
+        "device": str(device),
+        "resumed_from_epoch": st.epoch,
+        "resume": decision.message,
+        **_dvc_input_hashes(root, [paths.processed_root, paths.cache_dir]),
+    }
+    lock_hash = tracking.dvc_lock_hash(root, f"train@{scene}")
+    if lock_hash:
+        tags["dvc.lock.deps_sha256_previous_run"] = lock_hash
+    started = time.monotonic()
+    with tracking.start_run(
+        experiment=f"train_{scene}", run_name="train", project_root=root, tags=tags
+    ) as run:
+        run.log_params(config.to_dict(params))
+        run.log_metrics({f"baseline_{k}": float(v) for k, v in baseline.items()}, step=0)
+        epoch_bar = tqdm(
+            range(st.epoch, tp.epochs),
+            desc=f"train {scene}",
+            unit="epoch",
+            initial=st.epoch,
+            total=tp.epochs,
+            disable=not progress,
+        )
+        for epoch in epoch_bar:
+            model.train()
+            loader = make_loader(
+                dataset,
+                tp.batch_size,
+                tp.batch_size * iterations,
+                tp.seed,
+                epoch,
+                tp.num_workers,
+            )
+            sums: dict[str, float] = {}
+            bar = tqdm(
+                loader,
+                desc=f"epoch {epoch + 1}/{tp.epochs}",
+                unit="it",
+                leave=False,
+                disable=not progress,
+            )
+            for n, batch in enumerate(bar, start=1):
+                logs = train_step(model, optimizer, _batch_to(batch, device), params)
+                st.global_step += 1
+                st.step_loss.append(logs["loss"])
+                for k, v in logs.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                bar.set_postfix(loss=f"{sums['loss'] / n:.4f}")
+                run.log_metrics({f"train/{k}": v for k, v in logs.items()}, step=st.global_step)
+            means = {k: v / iterations for k, v in sums.items()}
+            val = validator.run(model)
+            model.train()
+            st.epoch = epoch + 1
+            st.metrics = {k: float(v) for k, v in val.items()}
+            improved = {
+                "abs_rel": val["abs_rel"] < st.best["abs_rel"],
+                "ate": val["ate"] < st.best["ate"],
+            }
+            if improved["abs_rel"]:
+                st.best.update(abs_rel=float(val["abs_rel"]), abs_rel_epoch=st.epoch)
+            if improved["ate"]:
+                st.best.update(ate=float(val["ate"]), ate_epoch=st.epoch)
+            record = _epoch_record(st.epoch, means, val, baseline)
+            st.epochs.append(record)
+            _save_all(paths, model, optimizer, params, st, improved, fingerprints)
+            run.log_metrics({f"val/{k}": float(val[k]) for k in _VAL_KEYS}, step=st.epoch)
+            run.log_metrics({"val/baseline_abs_rel": float(baseline["abs_rel"])}, step=st.epoch)
+            _log_val_images(run, validator, model, scene, st.epoch)
+            line = (
+                f"epoch {st.epoch}/{tp.epochs}: loss {means.get('loss', float('nan')):.4f}  "
+                f"val AbsRel {val['abs_rel']:.4f} (constant {baseline['abs_rel']:.4f})  "
+                f"a1 {val['a1']:.3f}  ATE {val['ate']:.4f}  RE {val['re']:.4f}"
+            )
+            (epoch_bar.write if progress else print)(line)
+            if stop_after_epoch is not None and st.epoch >= stop_after_epoch:
+                return {}
+        epoch_bar.close()
+        result = _final_metrics(scene, params, st, baseline)
+        write_json(paths.metrics_path, result)
+        loss_label = (
+            "scale-invariant log loss" if tp.mode == "supervised" else "training loss (Eq. 3)"
+        )
+        save_training_curves(
+            st.epochs,
+            np.asarray(st.step_loss),
+            paths.figure_path,
+            f"train {scene} ({tp.mode})",
+            loss_label,
+        )
+        for name in ("best_depth", "best_pose"):
+            path = checkpoint_path(paths.checkpoint_dir, name)
+            if path.is_file():
+                run.log_artifact(path, "checkpoints")
+        run.log_artifact(paths.metrics_path)
+        run.log_artifact(paths.figure_path)
+        run.set_tags({"beats_constant_baseline": result["beats_constant_baseline"]})
+    _print_summary(scene, result, paths, time.monotonic() - started)
+    return result
+
+
+def _log_val_images(
+    run: tracking.Run, validator: Validator, model: DepthPoseNet, scene: str, epoch: int
+) -> None:
+    """The validation panel of this epoch, as an MLflow artifact (only when tracking is on)."""
+    if not run.enabled or not validator.images:
+        return
+    preds = validator.predict_images(model)
+    model.train()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"val_epoch_{epoch:03d}.png"
+        save_validation_panel(validator.images, preds, path, f"{scene} validation, epoch {epoch}")
+        run.log_artifact(path, "val_images")
+
+
+def _final_metrics(
+    scene: str, params: Params, st: TrainState, baseline: dict[str, float]
+) -> dict[str, Any]:
+    final = dict(st.epochs[-1]) if st.epochs else {}
+    final.pop("epoch", None)
+    final.pop("baseline_abs_rel", None)
+    return {
+        "scene": scene,
+        "mode": params.train.mode,
+        "epochs": st.epoch,
+        "global_step": st.global_step,
+        "final": final,
+        "best": {k: int(v) if k.endswith("_epoch") else float(v) for k, v in st.best.items()},
+        "constant_baseline": {k: float(v) for k, v in baseline.items()},
+        "beats_constant_baseline": bool(final.get("abs_rel", math.inf) < baseline["abs_rel"]),
+        # 1 − AbsRel / baseline AbsRel: how much better than "no structure" (0 = the same).
+        "abs_rel_gain_over_baseline": 1.0 - final.get("abs_rel", math.inf) / baseline["abs_rel"],
+    }
+
+
+def _print_summary(scene: str, result: dict[str, Any], paths: TrainPaths, seconds: float) -> None:
+    final, best, base = result["final"], result["best"], result["constant_baseline"]
+    verdict = "beats" if result["beats_constant_baseline"] else "DOES NOT beat"
+    print(
+        f"\ntrain {scene} done: {result['epochs']} epochs, {result['global_step']} iterations, "
+        f"{seconds:.0f} s\n"
+        f"  final val AbsRel {final['abs_rel']:.4f}  a1 {final['a1']:.3f}  "
+        f"ATE {final['ate']:.4f}  RE {final['re']:.4f}\n"
+        f"  constant-depth baseline AbsRel {base['abs_rel']:.4f}  a1 {base['a1']:.3f} -> the model "
+        f"{verdict} it (AbsRel {100 * result['abs_rel_gain_over_baseline']:+.1f}% better)\n"
+        f"  best AbsRel {best['abs_rel']:.4f} (epoch {int(best['abs_rel_epoch'])}), "
+        f"best ATE {best['ate']:.4f} (epoch {int(best['ate_epoch'])})\n"
+        f"  checkpoints in {paths.checkpoint_dir}, metrics {paths.metrics_path}, "
+        f"curves {paths.figure_path}"
+    )

@@ -1,0 +1,401 @@
+"""Training stage: augmentation geometry, sample schema, determinism, resume after SIGKILL,
+MLflow read-back — on a tiny processed dataset made the real way (raw → extract → map)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from conftest import make_processed_vivid
+from thermodepth import config
+from thermodepth.checkpoint import load_checkpoint, load_model
+from thermodepth.data.preprocess import raw_to_input
+from thermodepth.data.processed import load_sequence
+from thermodepth.mapcache import open_cache, write_cache
+from thermodepth.params import Params, load_params
+from thermodepth.training import dataset as ds
+from thermodepth.training.loop import TrainPaths, train
+from thermodepth.training.resume import decide_resume
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = "indoor"
+TRAIN_SEQ = "indoor_robust_global"
+
+
+# --- fixtures ---------------------------------------------------------------------------------
+@pytest.fixture(scope="module", autouse=True)
+def one_thread() -> Iterator[None]:
+    """One intra-op thread here and in the killed subprocess (OMP_NUM_THREADS below): bit-exact
+    comparisons need the same reduction order, and 2 threads on a busy 2-core box crawl."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def tiny_params() -> Params:
+    base = load_params(ROOT / "params.yaml")
+    return dataclasses.replace(
+        base,
+        mapping=dataclasses.replace(base.mapping, interval=1, workers=1),
+        train=dataclasses.replace(
+            base.train,
+            height=48,
+            width=64,
+            batch_size=2,
+            epochs=3,
+            epoch_size=2,
+            device="cpu",
+            num_workers=0,
+            num_val_images=1,
+        ),
+    )
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory, tiny_params: Params) -> tuple[Path, Path]:
+    """(processed root, mapping cache) of 8-frame 40×56 sequences; 6 groups per sequence."""
+    base = tmp_path_factory.mktemp("data")
+    processed = make_processed_vivid(base, n_frames=8, h=40, w=56)
+    cache = base / "mapped" / SCENE
+    write_cache(processed, cache, SCENE, tiny_params.mapping)
+    return processed, cache
+
+
+def _paths(data: tuple[Path, Path], out: Path) -> TrainPaths:
+    return TrainPaths(data[0], data[1], out / "checkpoints", out / "train.json", out / "train.png")
+
+
+@pytest.fixture(scope="module")
+def reference(
+    tmp_path_factory: pytest.TempPathFactory, data: tuple[Path, Path], tiny_params: Params
+) -> Iterator[tuple[TrainPaths, dict[str, Any], str]]:
+    """One uninterrupted run with MLflow on (a temporary sqlite store)."""
+    out = tmp_path_factory.mktemp("reference")
+    uri = f"sqlite:///{out / 'mlflow.db'}"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MLFLOW_TRACKING_URI", uri)
+        mp.setenv("THERMODEPTH_TRACKING", "on")
+        mp.setenv("MLFLOW_DISABLE_TELEMETRY", "true")
+        paths = _paths(data, out)
+        result = train(paths, SCENE, tiny_params, project_root=out, progress=False)
+    yield paths, result, uri
+
+
+@pytest.fixture
+def no_tracking(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("THERMODEPTH_TRACKING", "off")
+
+
+def _assert_same_run(a: Path, b: Path) -> None:
+    """Two checkpoint folders hold bit-identical weights, optimizer state and metrics."""
+    sa, sb = load_checkpoint(a / "last.pt"), load_checkpoint(b / "last.pt")
+    assert (sa["epoch"], sa["global_step"]) == (sb["epoch"], sb["global_step"])
+    assert sa["model"].keys() == sb["model"].keys()
+    for key in sa["model"]:
+        assert torch.equal(sa["model"][key], sb["model"][key]), key
+    for pid, state in sa["optimizer"]["state"].items():
+        for name, value in state.items():
+            assert torch.equal(value, sb["optimizer"]["state"][pid][name]), (pid, name)
+    assert sa["metrics"] == sb["metrics"]
+    assert sa["best"] == sb["best"]
+    assert torch.equal(sa["history"]["step_loss"], sb["history"]["step_loss"])
+
+
+# --- augmentation geometry (analytic) -------------------------------------------------------
+def _K() -> np.ndarray:
+    return np.array([[60.0, 0.0, 27.5], [0.0, 58.0, 19.5], [0.0, 0.0, 1.0]])
+
+
+@pytest.mark.parametrize("flip", [False, True])
+def test_window_intrinsics_follow_the_pixels(flip: bool) -> None:
+    """A ramp image I(x, y) = x (or y) tells where every output pixel came from; the adjusted K
+    must send the ray of that source pixel to the output pixel."""
+    h, w = 40, 56
+    K = _K()
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    window = ds.CropWindow(flip=flip, x0=3, y0=2, crop_w=49, crop_h=35)
+    # Enlarging is bilinear (exact on a ramp); shrinking is area averaging, which treats pixels
+    # as constant boxes, so a non-integer footprint lands up to ~0.05 px off the ramp.
+    for out_h, out_w, tol in ((48, 64, 2e-3), (24, 32, 0.06)):
+        src_x = ds.apply_window(xx[None], window, out_h, out_w)[0]
+        src_y = ds.apply_window(yy[None], window, out_h, out_w)[0]
+        K2 = ds.window_intrinsics(K, window, w, out_h, out_w)
+        v, u = np.mgrid[2 : out_h - 2, 2 : out_w - 2]  # interior: no border clamping
+        # Normalized ray of the source pixel, mirrored in x for a flip (the scene is mirrored).
+        ray_x = (src_x[v, u] - K[0, 2]) / K[0, 0] * (-1 if flip else 1)
+        ray_y = (src_y[v, u] - K[1, 2]) / K[1, 1]
+        np.testing.assert_allclose(K2[0, 0] * ray_x + K2[0, 2], u, atol=tol)
+        np.testing.assert_allclose(K2[1, 1] * ray_y + K2[1, 2], v, atol=tol)
+
+
+def test_flip_intrinsics_is_an_involution() -> None:
+    K = _K()
+    np.testing.assert_allclose(ds.flip_intrinsics(ds.flip_intrinsics(K, 56), 56), K)
+    assert ds.flip_intrinsics(K, 56)[0, 2] == pytest.approx(55 - 27.5)
+
+
+def test_draw_window_bounds() -> None:
+    aug = ds.Augmentation(48, 64, flip=True, max_scale_crop=0.15)
+    flips = []
+    for i in range(200):
+        win = ds.draw_window(np.random.default_rng(i), aug, 40, 56)
+        assert 40 / 1.15 - 1 <= win.crop_h <= 40 and 56 / 1.15 - 1 <= win.crop_w <= 56
+        assert 0 <= win.x0 <= 56 - win.crop_w and 0 <= win.y0 <= 40 - win.crop_h
+        flips.append(win.flip)
+    assert 0.3 < np.mean(flips) < 0.7
+    off = ds.draw_window(np.random.default_rng(0), dataclasses.replace(aug, enabled=False), 40, 56)
+    assert off == ds.CropWindow(False, 0, 0, 56, 40)
+
+
+# --- dataset -----------------------------------------------------------------------------------
+def _dataset(data: tuple[Path, Path], params: Params, **kw: Any) -> ds.GroupDataset:
+    cache = open_cache(data[1])
+    seqs = ds.processed_sequences(data[0], cache.sequences_in("train"))
+    tp = params.train
+    aug = kw.pop("augmentation", ds.Augmentation(tp.height, tp.width, tp.flip, tp.max_scale_crop))
+    return ds.GroupDataset(
+        seqs, cache, aug, params.model.input_mean, params.model.input_std, seed=7, **kw
+    )
+
+
+def test_sample_schema_and_unaugmented_content(
+    data: tuple[Path, Path], tiny_params: Params
+) -> None:
+    same_size = ds.Augmentation(40, 56, flip=False, max_scale_crop=0.0, enabled=False)
+    dset = _dataset(data, tiny_params, augmentation=same_size, with_depth=True)
+    assert len(dset) == 6  # one training sequence of 8 frames, interval 1
+    sample = dset[(0, 2)]
+    assert sample["inputs"].shape == (3, 1, 40, 56) and sample["inputs"].dtype == torch.float32
+    assert sample["images"].shape == (3, 1, 40, 56)
+    assert sample["K"].shape == (3, 3) and sample["depth"].shape == (1, 40, 56)
+    cache = open_cache(data[1])
+    seq = load_sequence(data[0], TRAIN_SEQ)
+    positions = cache.index(TRAIN_SEQ)[2]
+    raw = np.stack([seq.read_thermal(int(p)) for p in positions])
+    m = tiny_params.model
+    np.testing.assert_allclose(
+        sample["inputs"][:, 0].numpy(), raw_to_input(raw, m.input_mean, m.input_std), rtol=1e-6
+    )
+    np.testing.assert_allclose(
+        sample["images"][:, 0].numpy(), cache.groups(TRAIN_SEQ)[2] / 255.0, atol=1e-6
+    )
+    np.testing.assert_allclose(sample["K"].numpy(), seq.K, rtol=1e-6)
+    np.testing.assert_array_equal(sample["depth"][0].numpy(), seq.read_depth(int(positions[1])))
+
+
+def test_inputs_and_loss_images_share_the_augmentation(
+    data: tuple[Path, Path], tiny_params: Params
+) -> None:
+    """With a mapper that is linear in the raw counts, the loss image must be the same affine
+    function of the network input after augmentation, pixel for pixel (same flip, crop, size)."""
+    lo, step = 8000 - 128 * 16, 16  # fixture counts are 8000 + [-700, 1700]: inside the range
+
+    def mapper(raw: np.ndarray) -> np.ndarray:
+        return np.clip((raw.astype(np.int64) - lo) // step, 0, 255).astype(np.uint8)
+
+    dset = _dataset(data, tiny_params, mapper=mapper)
+    m = tiny_params.model
+    flips = set()
+    for index in range(len(dset)):
+        s = dset[(1, index)]
+        raw_resized = (s["inputs"].numpy() * m.input_std + m.input_mean) * 2**14
+        expected = (raw_resized - lo) / step / 255.0
+        assert expected.min() > 0 and expected.max() < 1
+        # The mapper floors to whole levels (up to 1 level low), the raw path rounds counts.
+        diff = expected - s["images"].numpy()
+        assert diff.min() > -0.1 / 255 and diff.max() < 1.1 / 255
+        flips.add(bool(s["K"][0, 2] < 31.5 - 3))  # principal point moved by a flip
+    assert len(flips) == 2  # both flipped and unflipped samples were checked
+
+
+def test_augmentation_is_deterministic_per_key(
+    data: tuple[Path, Path], tiny_params: Params
+) -> None:
+    dset = _dataset(data, tiny_params)
+    a, b, c = dset[(0, 3)], dset[(0, 3)], dset[(1, 3)]
+    assert torch.equal(a["inputs"], b["inputs"]) and torch.equal(a["K"], b["K"])
+    assert not torch.equal(a["K"], c["K"])  # another epoch, another crop
+
+
+def test_workers_give_identical_batches(data: tuple[Path, Path], tiny_params: Params) -> None:
+    dset = _dataset(data, tiny_params)
+    in_process = list(ds.make_loader(dset, 2, 6, seed=3, epoch=4, num_workers=0))
+    workers = list(ds.make_loader(dset, 2, 6, seed=3, epoch=4, num_workers=2))
+    assert len(in_process) == len(workers) == 3
+    for x, y in zip(in_process, workers, strict=True):
+        assert torch.equal(x["inputs"], y["inputs"]) and torch.equal(x["images"], y["images"])
+        assert torch.equal(x["group"], y["group"])
+
+
+def test_sampler_covers_the_dataset() -> None:
+    keys = list(ds.EpochSampler(5, 12, seed=0, epoch=2))
+    assert len(keys) == 12 and {e for e, _ in keys} == {2}
+    idx = [i for _, i in keys]
+    assert sorted(idx[:5]) == list(range(5)) and sorted(idx[5:10]) == list(range(5))
+    assert idx != [i for _, i in ds.EpochSampler(5, 12, seed=0, epoch=3)]
+
+
+# --- the loop ---------------------------------------------------------------------------------
+def test_reference_run_outputs(reference: tuple[TrainPaths, dict[str, Any], str]) -> None:
+    paths, result, _ = reference
+    assert result["epochs"] == 3 and result["global_step"] == 6
+    on_disk = json.loads(paths.metrics_path.read_text())
+    assert on_disk["constant_baseline"]["abs_rel"] == pytest.approx(
+        result["constant_baseline"]["abs_rel"]
+    )
+    for key in ("abs_rel", "a1", "ate", "re", "loss"):
+        assert np.isfinite(on_disk["final"][key]), key
+    assert on_disk["best"]["abs_rel"] <= on_disk["final"]["abs_rel"]
+    assert paths.figure_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for name in ("last", "best_depth", "best_pose"):
+        _, stored = load_model(paths.checkpoint_dir / f"{name}.pt", torch.device("cpu"))
+        assert stored.train.height == 48
+    assert load_checkpoint(paths.checkpoint_dir / "best_depth.pt")["optimizer"] is None
+
+
+def test_mlflow_holds_the_run(reference: tuple[TrainPaths, dict[str, Any], str]) -> None:
+    from mlflow.tracking import MlflowClient
+
+    _, result, uri = reference
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.get_experiment_by_name(f"train_{SCENE}")
+    assert exp is not None
+    runs = client.search_runs([exp.experiment_id])
+    assert len(runs) == 1
+    run = runs[0]
+    assert run.info.status == "FINISHED"
+    assert run.data.params["train.height"] == "48"
+    assert run.data.params["loss.lambda_gc"] == str(0.5)
+    losses = client.get_metric_history(run.info.run_id, "train/loss")
+    assert sorted(m.step for m in losses) == list(range(1, 7))
+    for key in ("train/loss_photometric", "train/valid_pixels", "train/degenerate_terms"):
+        assert len(client.get_metric_history(run.info.run_id, key)) == 6, key
+    val = client.get_metric_history(run.info.run_id, "val/abs_rel")
+    assert [m.step for m in sorted(val, key=lambda m: m.step)] == [1, 2, 3]
+    assert sorted(val, key=lambda m: m.step)[-1].value == pytest.approx(result["final"]["abs_rel"])
+    assert run.data.metrics["val/baseline_abs_rel"] == pytest.approx(
+        result["constant_baseline"]["abs_rel"]
+    )
+    artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert {"checkpoints", "val_images", "train.json", "train.png"} <= artifacts
+    val_images = client.list_artifacts(run.info.run_id, "val_images")
+    assert len(val_images) == 3
+
+
+def test_same_seed_same_weights(
+    tmp_path: Path,
+    data: tuple[Path, Path],
+    tiny_params: Params,
+    reference: tuple,
+    no_tracking: None,
+) -> None:
+    paths = _paths(data, tmp_path)
+    result = train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False)
+    _assert_same_run(reference[0].checkpoint_dir, paths.checkpoint_dir)
+    assert result == reference[1]
+
+
+def test_resume_after_stop_equals_uninterrupted(
+    tmp_path: Path,
+    data: tuple[Path, Path],
+    tiny_params: Params,
+    reference: tuple,
+    no_tracking: None,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    paths = _paths(data, tmp_path)
+    train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False, stop_after_epoch=1)
+    assert load_checkpoint(paths.checkpoint_dir / "last.pt")["epoch"] == 1
+    assert not paths.metrics_path.exists()
+    result = train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False)
+    assert "resuming from" in capsys.readouterr().out
+    _assert_same_run(reference[0].checkpoint_dir, paths.checkpoint_dir)
+    assert result == reference[1]
+
+
+def test_resume_after_sigkill_equals_uninterrupted(
+    tmp_path: Path,
+    data: tuple[Path, Path],
+    tiny_params: Params,
+    reference: tuple,
+    no_tracking: None,
+) -> None:
+    params_file = tmp_path / "params.yaml"
+    params_file.write_text(yaml.safe_dump(config.to_dict(tiny_params)))
+    paths = _paths(data, tmp_path)
+    cmd = [
+        sys.executable, str(ROOT / "pipeline" / "train.py"), str(paths.processed_root),
+        str(paths.cache_dir), str(paths.checkpoint_dir), "--scene", SCENE,
+        "--metrics", str(paths.metrics_path), "--figure", str(paths.figure_path),
+        "--params", str(params_file),
+    ]  # fmt: skip
+    env = {**os.environ, "THERMODEPTH_TRACKING": "off", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(
+        cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    last = paths.checkpoint_dir / "last.pt"
+    try:
+        while proc.poll() is None and not last.exists():
+            time.sleep(0.01)
+        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    killed_at = load_checkpoint(last)["epoch"]
+    assert 1 <= killed_at < 3  # killed mid-run: something is left to resume
+    assert not paths.metrics_path.exists()
+    train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False)
+    _assert_same_run(reference[0].checkpoint_dir, paths.checkpoint_dir)
+
+
+def test_changed_params_start_fresh_and_keep_the_old(
+    tmp_path: Path, tiny_params: Params, reference: tuple
+) -> None:
+    import shutil
+
+    fingerprint = load_checkpoint(reference[0].checkpoint_dir / "last.pt")["data_fingerprint"]
+    ckdir = tmp_path / "checkpoints"
+    shutil.copytree(reference[0].checkpoint_dir, ckdir)
+    changed = dataclasses.replace(
+        tiny_params, train=dataclasses.replace(tiny_params.train, lr=3e-4)
+    )
+    decision = decide_resume(ckdir, changed, SCENE, fingerprint)
+    assert decision.state is None and "train.lr" in decision.message
+    assert decision.moved_to is not None and (decision.moved_to / "last.pt").is_file()
+    assert not list(ckdir.glob("*.pt"))
+
+    # Same params but a finished run: retrain (and again keep the old one).
+    shutil.copytree(reference[0].checkpoint_dir, ckdir, dirs_exist_ok=True)
+    decision = decide_resume(ckdir, tiny_params, SCENE, fingerprint)
+    assert decision.state is None and "complete" in decision.message
+    # Irrelevant keys (DataLoader workers, the other scene's clip limit) do not block a resume.
+    state = load_checkpoint(decision.moved_to / "last.pt")
+    state["epoch"] = 1
+    torch.save(state, ckdir / "last.pt")
+    other = dataclasses.replace(
+        tiny_params,
+        train=dataclasses.replace(tiny_params.train, num_workers=2),
+        mapping=dataclasses.replace(
+            tiny_params.mapping, clip_limit={"indoor": 3.0, "outdoor": 9.0}
+        ),
+    )
+    decision = decide_resume(ckdir, other, SCENE, fingerprint)
+    assert decision.state is not None and "resuming" in decision.message
+    decision = decide_resume(ckdir, tiny_params, SCENE, "other data")
+    assert decision.state is None and "data" in decision.message
