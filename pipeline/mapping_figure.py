@@ -33,13 +33,14 @@ import numpy as np
 import torch
 
 from thermodepth.data.extract import select_frames
-from thermodepth.fileio import atomic_path, write_text
+from thermodepth.fileio import write_text
 from thermodepth.geometry import depth_consistency_warp, relative_pose
 from thermodepth.mapcache import group_positions
 from thermodepth.mapping import METHODS, apply_method, rearrange_group
 from thermodepth.params import MappingParams, load_params
 from thermodepth.stage import StageError, run_stage
 from thermodepth.synth import render_sequence
+from thermodepth.viz import save_figure
 
 SEQUENCES = ("indoor_robust_global", "indoor_robust_dark", "indoor_aggresive_local",
              "outdoor_robust_night1", "outdoor_robust_day1", "outdoor_robust_night2")  # fmt: skip
@@ -188,10 +189,7 @@ def _figure(group: GroupData, mapping: MappingParams, clip: float, path: Path) -
     fig.suptitle(f"Thermal mapping on synthetic {group.name} (group t−{mapping.interval}, t, "
                  f"t+{mapping.interval}; s = t+{mapping.interval})")  # fmt: skip
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=72, format="png")
-    plt.close(fig)
+    save_figure(fig, path, dpi=72)
 
 
 def main() -> None:

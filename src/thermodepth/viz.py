@@ -108,7 +108,7 @@ def save_qualitative_figure(rows: Sequence[QualitativeRow], path: str | Path, ti
         axes[r, 0].set_ylabel(row.label, fontsize=8)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.97))  # room for the suptitle
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def save_side_by_side(mapped: np.ndarray, depth: np.ndarray, path: str | Path) -> Path:
@@ -154,14 +154,15 @@ def save_trajectory_figure(panels: Sequence[TrajectoryPanel], path: str | Path, 
         ax.legend(fontsize=8)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.97))  # room for the suptitle
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
-def _save(fig: plt.Figure, path: str | Path) -> Path:
+def save_figure(fig: plt.Figure, path: str | Path, dpi: int = 100) -> Path:
+    """Write ``fig`` as PNG atomically (no half-written plot for DVC) and close it."""
     path = Path(path)
     try:
         with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png", dpi=100)
+            fig.savefig(tmp, format="png", dpi=dpi)
     finally:
         plt.close(fig)
     return path

@@ -17,9 +17,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from thermodepth.fileio import atomic_path
 from thermodepth.params import SynthParams
 from thermodepth.synth.render import SequenceData, render_sequence
+from thermodepth.viz import save_figure
 
 # Rows of the figure: (sequence, what it shows).
 FIGURE_SEQUENCES: tuple[tuple[str, str], ...] = (
@@ -91,8 +91,4 @@ def make_overview_figure(
         fontsize=11,
     )
     fig.tight_layout()
-    out = Path(out_path)
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, format="png", dpi=90)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out_path, dpi=90)

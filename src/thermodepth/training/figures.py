@@ -14,20 +14,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
-from thermodepth.fileio import atomic_path
 from thermodepth.training.validation import ValidationImage
-from thermodepth.viz import colorize_depth, disparity_range, gray_to_rgb
-
-
-def save_figure(fig: plt.Figure, path: str | Path) -> Path:
-    """Write ``fig`` as PNG atomically and close it."""
-    path = Path(path)
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png", dpi=100)
-    finally:
-        plt.close(fig)
-    return path
+from thermodepth.viz import colorize_depth, disparity_range, gray_to_rgb, save_figure
 
 
 def _raw_display(raw: np.ndarray) -> np.ndarray:
