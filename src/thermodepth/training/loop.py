@@ -29,6 +29,7 @@ from thermodepth.losses import compute_losses, supervised_loss
 from thermodepth.mapcache import MANIFEST, MappingCache, open_cache
 from thermodepth.models import DepthPoseNet
 from thermodepth.params import Params
+from thermodepth.predict import resolve_device
 from thermodepth.stage import StageError
 from thermodepth.training.dataset import (
     Augmentation,
@@ -72,19 +73,6 @@ class TrainState:
     epochs: list[dict[str, float]] = field(default_factory=list)
     step_loss: list[float] = field(default_factory=list)
     metrics: dict[str, float] = field(default_factory=dict)
-
-
-def select_device(choice: str) -> torch.device:
-    """``train.device``: ``auto`` = CUDA when available, else CPU; ``cuda`` requires CUDA."""
-    if choice == "cpu":
-        return torch.device("cpu")
-    if choice == "cuda":
-        if not torch.cuda.is_available():
-            raise StageError("params.yaml: train.device is 'cuda' but no CUDA device is available")
-        return torch.device("cuda")
-    if choice == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    raise ValueError(f"train.device must be auto, cpu or cuda, got {choice!r}")
 
 
 def seed_everything(seed: int) -> None:
@@ -291,7 +279,7 @@ def train(
         The metrics written to ``paths.metrics_path`` (empty when stopped early).
     """
     tp = params.train
-    device = select_device(tp.device)
+    device = resolve_device(tp.device)  # the one device rule (train, eval, infer)
     root = Path(project_root) if project_root is not None else tracking.find_project_root()
     cache, train_seqs, val_seqs = _open_inputs(paths, scene, params)
     fingerprints = {
