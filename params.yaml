@@ -6,9 +6,10 @@ synth:                      # synthetic raw-thermal ViViD-layout source (stage: 
   height: 256               # rendered thermal height (px)
   width: 320                # rendered thermal width (px)
   frames_per_sequence:      # raw frames per sequence, per scene type, before extract's speed subsampling
-    indoor: 64              # (>= 44 kept at extract.min_speed 0.15: groups t±5 and 5-frame snippets fit)
-    outdoor: 64
-  fps: 10.0                 # frame rate (Hz): frame i is at time i/fps; avg_velocity is in m/s
+    indoor: 96              # (4.8 s at 20 fps; groups t±5 and 5-frame snippets need >= 30 kept frames)
+    outdoor: 96
+  fps: 20.0                 # frame rate (Hz): frame i is at time i/fps; avg_velocity is in m/s. With
+                            # interval 5 a group spans 0.25 s: motion inside the photometric basin (docs/training.md)
   num_val_sequences: 2      # extra validation-only sequences per scene type (indoor_val1, ...)
   netd: 0.05                # temporal noise, kelvin (NETD ~50 mK); fixed-pattern noise scales with it
   blur_sigma: 0.7           # optics PSF, Gaussian standard deviation in pixels (0: none)
@@ -60,11 +61,11 @@ train:                      # training loop (stage: train); paper setup: profile
   mode: self_supervised     # self_supervised (paper, Eq. 3) | supervised (GT depth, scale-invariant log loss: upper bound)
   seed: 0                   # seeds torch, numpy and augmentation (same seed -> same metrics)
   device: auto              # auto (cuda if available) | cpu | cuda
-  height: 128               # training resolution, multiple of 8 (paper profile: 256); sized for the 2-core CPU budget
-  width: 160                # (paper profile: 320)
+  height: 64                # training resolution, multiple of 8 (paper profile: 256); sized for the 2-core CPU budget
+  width: 80                 # (paper profile: 320)
   batch_size: 4             # paper: 4
-  epochs: 4                 # paper: 200
-  epoch_size: 50            # iterations per epoch (0: one pass over the training groups, upstream's default)
+  epochs: 6                 # paper: 200
+  epoch_size: 80            # iterations per epoch (0: one pass over the training groups, upstream's default)
   lr: 1.0e-4                # Adam learning rate (official code: 1e-4)
   betas: [0.9, 0.999]       # Adam betas
   weight_decay: 0.0         # Adam weight decay

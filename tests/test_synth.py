@@ -169,7 +169,7 @@ def test_depth_is_z_depth_of_a_known_plane() -> None:
 
 
 @pytest.mark.parametrize(
-    ("name", "gap"), [("indoor_aggresive_global", 5), ("outdoor_robust_night2", 3)]
+    ("name", "gap"), [("indoor_aggresive_dark", 5), ("outdoor_robust_night2", 3)]
 )
 def test_per_frame_normalization_breaks_consistency_raw_keeps_it(name: str, gap: int) -> None:
     seq = render_sequence(name, small(height=96, width=120), num_frames=40)
@@ -263,6 +263,36 @@ def test_default_sequences_survive_extraction_subsampling() -> None:
         assert kept.size >= 30, (name, kept.size)
 
 
+def _group_motion(poses: np.ndarray, interval: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation angle (deg) and translation (m) between frames t and t + interval."""
+    rot, pos = poses[:, :, :3], poses[:, :, 3]
+    rel = np.einsum("nji,njk->nik", rot[:-interval], rot[interval:])  # R_t^T R_{t+i}
+    cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)
+    return np.degrees(np.arccos(cos)), np.linalg.norm(pos[interval:] - pos[:-interval], axis=1)
+
+
+def test_default_group_motion_fits_the_photometric_basin() -> None:
+    """The default data must be learnable (issue #6): between a target and its references
+    (mapping.interval apart after extraction) the motion stays small enough for the photometric
+    loss to find it, and the translation big enough to carry parallax. With the first default
+    (10 fps, faster yaw: aggresive median 34 deg per group) training stayed at the constant
+    baseline; these bounds are the measured ones of the current default with some margin."""
+    params = load_params(ROOT / "params.yaml")
+    interval = params.mapping.interval
+    limits = {"robust": 3.0, "unstable": 3.5, "aggresive": 8.0}  # median rotation, deg
+    for name in default_sequence_names(params.synth.num_val_sequences):
+        spec = parse_sequence(name)
+        plan = plan_sequence(name, params.synth)
+        kept = select_frames(plan.speeds, params.extract.min_speed)
+        angle, dist = _group_motion(plan.poses[kept], interval)
+        if spec.scene == "outdoor":
+            assert np.median(angle) < 1.5, (name, np.median(angle))
+            assert 0.4 < np.median(dist) < 2.0, (name, np.median(dist))
+        else:
+            assert np.median(angle) < limits[spec.motion], (name, np.median(angle))
+            assert 0.05 < np.median(dist) < 0.5, (name, np.median(dist))
+
+
 def test_speeds_match_poses_and_motion_flavours() -> None:
     params = small(frames_per_sequence={"indoor": 40, "outdoor": 40})
     speeds = {}
@@ -275,7 +305,8 @@ def test_speeds_match_poses_and_motion_flavours() -> None:
         assert np.allclose(rot @ rot.transpose(0, 2, 1), np.eye(3), atol=1e-9)
         speeds[name] = plan.speeds.mean()
     assert speeds["indoor_robust_global"] < speeds["indoor_aggresive_global"]
-    assert speeds["outdoor_robust_day1"] > 3.0  # a vehicle
+    assert speeds["outdoor_robust_day1"] > 2.0  # a vehicle, faster than any handheld walk
+    assert speeds["indoor_aggresive_global"] < 1.5
 
 
 def test_intrinsics_convention() -> None:

@@ -19,33 +19,38 @@ from thermodepth.synth.sequences import SequenceSpec
 
 # Per motion flavour: mean walking speed (m/s), yaw / pitch / roll amplitudes (deg) and yaw
 # period (s), hand-shake rotation (deg) and translation (m). robust = slow and steady,
-# unstable = shaky hand, aggresive = fast with large rotations (ViViD's three handheld kinds).
+# unstable = shaky hand, aggresive = faster with larger rotations (ViViD's three handheld kinds).
+# Sized so that at the default synth.fps 20 the motion between t and t ± 5 (a training group)
+# stays inside the photometric loss's basin at the training resolution: robust/unstable about
+# 1-2 deg and 0.1-0.15 m, aggresive about 5 deg and 0.3 m (docs/training.md, issue #6: with
+# 4x these rotations at 10 fps neither the pose network nor direct pose optimisation found the
+# motion, and training did not beat a constant depth).
 _HANDHELD: dict[str, dict[str, float]] = {
     "robust": {
-        "v": 0.25,
-        "yaw": 25.0,
-        "pitch": 4.0,
-        "roll": 1.5,
-        "yaw_period": 8.0,
+        "v": 0.6,
+        "yaw": 10.0,
+        "pitch": 2.0,
+        "roll": 1.0,
+        "yaw_period": 10.0,
         "shake_rot": 0.0,
         "shake_trans": 0.0,
     },
     "unstable": {
-        "v": 0.3,
-        "yaw": 30.0,
-        "pitch": 6.0,
-        "roll": 3.0,
-        "yaw_period": 6.0,
-        "shake_rot": 1.2,
-        "shake_trans": 0.004,
+        "v": 0.6,
+        "yaw": 12.0,
+        "pitch": 3.0,
+        "roll": 2.0,
+        "yaw_period": 8.0,
+        "shake_rot": 0.4,
+        "shake_trans": 0.003,
     },
     "aggresive": {
-        "v": 0.5,
-        "yaw": 55.0,
-        "pitch": 12.0,
-        "roll": 8.0,
-        "yaw_period": 4.0,
-        "shake_rot": 0.5,
+        "v": 0.9,
+        "yaw": 25.0,
+        "pitch": 6.0,
+        "roll": 4.0,
+        "yaw_period": 6.0,
+        "shake_rot": 0.3,
         "shake_trans": 0.002,
     },
 }
@@ -164,7 +169,7 @@ def make_trajectory(spec: SequenceSpec, rng: np.random.Generator) -> Trajectory:
         return Trajectory(
             kind="vehicle",
             start=np.array([u(1.4, 1.9), -VEHICLE_HEIGHT_M, 0.0]),
-            v_mean=u(6.0, 9.0),
+            v_mean=u(3.0, 5.0),  # campus driving, 11-18 km/h: ~1 m between t and t+5 at 20 fps
             v_amp=u(0.05, 0.2),
             v_period=u(6.0, 12.0),
             v_phase=u(0, 2 * np.pi),
