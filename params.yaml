@@ -64,7 +64,7 @@ train:                      # training loop (stage: train); paper setup: profile
   height: 64                # training resolution, multiple of 8 (paper profile: 256); sized for the 2-core CPU budget
   width: 80                 # (paper profile: 320)
   batch_size: 4             # paper: 4
-  epochs: 6                 # paper: 200
+  epochs: 5                 # paper: 200
   epoch_size: 80            # iterations per epoch (0: one pass over the training groups, upstream's default)
   lr: 1.0e-4                # Adam learning rate (official code: 1e-4)
   betas: [0.9, 0.999]       # Adam betas

@@ -188,19 +188,19 @@ def test_gradcheck_warp_float64() -> None:
 @pytest.mark.parametrize("name", ["indoor_robust_global", "outdoor_robust_day1"])
 def test_gt_depth_and_pose_reconstruct_synthetic_frame(name: str) -> None:
     # The synthetic source renders exact z-depth and camera-to-world poses: through our
-    # geometry, frame t+2 warped with depth(t) and ref_T_tgt = inv(world_T_ref) world_T_tgt
+    # geometry, frame t+8 warped with depth(t) and ref_T_tgt = inv(world_T_ref) world_T_tgt
     # must reproduce frame t up to sensor noise, and its GT depth must agree (Eq. 6 ≈ 0).
     from thermodepth.params import load_params
     from thermodepth.synth import render_sequence
 
     synth = dataclasses.replace(load_params().synth, height=64, width=80)
-    seq = render_sequence(name, synth, num_frames=3)
+    seq = render_sequence(name, synth, num_frames=9)
     frames = torch.from_numpy(seq.frames.astype(np.float64)).unsqueeze(1)
     frames = (frames - frames.min()) / (frames.max() - frames.min())  # a [0, 1] loss image
     depth = torch.from_numpy(seq.depth.astype(np.float64)).unsqueeze(1)
     world_T_cam = torch.from_numpy(seq.poses)
     K = torch.from_numpy(seq.K).unsqueeze(0)
-    tgt, ref = 0, 2
+    tgt, ref = 0, 8  # 0.4 s at the default 20 fps: enough motion to tell the conventions apart
     ref_T_tgt = relative_pose(world_T_cam[tgt : tgt + 1], world_T_cam[ref : ref + 1])
 
     def reconstruct(T: torch.Tensor):
