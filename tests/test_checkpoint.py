@@ -61,6 +61,19 @@ def test_round_trip_weights_only(tmp_path: Path, model: DepthPoseNet, params: Pa
         assert torch.equal(model(x)[0], loaded(x)[0])
 
 
+def test_same_state_same_bytes(tmp_path: Path, model: DepthPoseNet, params: Params) -> None:
+    # DVC hashes the checkpoint directory: a rerun that reproduces the weights must reproduce
+    # the files too. (torch.save to a path names the archive after the temporary file.)
+    blobs = []
+    for name in ("a/last.pt", "b/best_depth.pt"):
+        (tmp_path / name).parent.mkdir()
+        torch.manual_seed(0)
+        np.random.seed(0)  # noqa: NPY002 (checkpoints keep the legacy global state)
+        random.seed(0)
+        blobs.append(_save(tmp_path / name, model, params).read_bytes())
+    assert blobs[0] == blobs[1]
+
+
 def _draw() -> tuple[torch.Tensor, np.ndarray, list[float]]:
     """A few numbers from each global stream (numpy's legacy one is what checkpoints keep)."""
     legacy = np.random.rand

@@ -124,8 +124,11 @@ def save_checkpoint(
         raise ValueError(f"save_checkpoint: extra entries {clash} clash with the format's keys")
     state.update(extra or {})
     path = Path(path)
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+    # Through a file object: torch.save(state, <path>) names the zip archive's root folder after
+    # the (random) temporary file name, so identical checkpoints would differ in bytes and DVC
+    # would record a new hash on every run; with a file object the root is always "archive".
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        torch.save(state, f)
     return path
 
 
