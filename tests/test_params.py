@@ -156,3 +156,21 @@ def test_range_validation_reports_section(tmp_path: Path, raw_params: dict) -> N
     raw_params["train"]["batch_size"] = 0
     with pytest.raises(ParamsError, match=r"train: batch_size must be > 0"):
         load_params(_write(tmp_path, raw_params))
+
+
+@pytest.mark.parametrize(
+    ("section", "key", "table", "message"),
+    [
+        ("eval", "max_depth", {"indoor": 10.0, "outdoor": 80.0, "forest": 5.0}, "unknown scene"),
+        ("eval", "max_depth", {"indoor": 10.0}, "missing scene type 'outdoor'"),
+        ("mapping", "clip_limit", {"indoor": 3.0, "outdoor": 2.0, "sky": 1.0}, "unknown scene"),
+        ("mapping", "clip_limit", {"indoor": 0.0, "outdoor": 2.0}, r"clip_limit\.indoor must"),
+        ("synth", "depth_range", {"outdoor": 100.0}, "missing scene type 'indoor'"),
+    ],
+)
+def test_per_scene_tables_need_exactly_the_scene_types(
+    tmp_path: Path, raw_params: dict, section: str, key: str, table: dict, message: str
+) -> None:
+    raw_params[section][key] = table
+    with pytest.raises(ParamsError, match=rf"{section}: {key}.*{message}|{section}: {message}"):
+        load_params(_write(tmp_path, raw_params))

@@ -29,6 +29,20 @@ def _positive(**values: float) -> None:
             raise ValueError(f"{name} must be > 0, got {value}")
 
 
+def _scene_table(key: str, table: dict[str, Any], positive: bool = True) -> None:
+    """A per-scene-type table (``{indoor: .., outdoor: ..}``) has exactly the known scene types."""
+    unknown = sorted(set(table) - set(SCENE_TYPES))
+    if unknown:
+        raise ValueError(
+            f"{key}: unknown scene type {unknown[0]!r} (known: {', '.join(SCENE_TYPES)})"
+        )
+    missing = [s for s in SCENE_TYPES if s not in table]
+    if missing:
+        raise ValueError(f"{key}: missing scene type {missing[0]!r}")
+    if positive:
+        _positive(**{f"{key}.{k}": v for k, v in table.items()})
+
+
 @dataclass(frozen=True)
 class SynthParams:
     """Synthetic raw-thermal source (stage ``synthesize``, module ``thermodepth.synth``)."""
@@ -48,17 +62,8 @@ class SynthParams:
         # Checked here, before any rendering: a bad value fails in one line naming the key.
         if self.height < 16 or self.width < 16:
             raise ValueError(f"height and width must be >= 16 px, got {self.height}x{self.width}")
-        for key in ("frames_per_sequence", "depth_range"):
-            table = getattr(self, key)
-            unknown = sorted(set(table) - set(SCENE_TYPES))
-            if unknown:
-                raise ValueError(
-                    f"{key}: unknown scene type {unknown[0]!r} (known: {', '.join(SCENE_TYPES)})"
-                )
-            missing = [s for s in SCENE_TYPES if s not in table]
-            if missing:
-                raise ValueError(f"{key}: missing scene type {missing[0]!r}")
-            _positive(**{f"{key}.{k}": v for k, v in table.items()})
+        _scene_table("frames_per_sequence", self.frames_per_sequence)
+        _scene_table("depth_range", self.depth_range)
         _positive(fps=self.fps, workers=self.workers)
         if self.num_val_sequences < 0:
             raise ValueError(f"num_val_sequences must be >= 0, got {self.num_val_sequences}")
@@ -111,10 +116,7 @@ class MappingParams:
         # Groups are t + interval·j, j in [-m, m]: an odd length with the target in the middle.
         if self.sequence_length < 3 or self.sequence_length % 2 == 0:
             raise ValueError(f"sequence_length must be odd and >= 3, got {self.sequence_length}")
-        if set(self.clip_limit) != set(SCENE_TYPES):
-            keys = sorted(self.clip_limit)
-            raise ValueError(f"clip_limit needs exactly the keys {list(SCENE_TYPES)}, got {keys}")
-        _positive(**{f"clip_limit.{k}": v for k, v in self.clip_limit.items()})
+        _scene_table("clip_limit", self.clip_limit)
 
     def clip_for(self, scene: str) -> float:
         """CLAHE clip limit ε of a scene type (paper: indoor 3, outdoor 2)."""
@@ -233,9 +235,7 @@ class EvalParams:
         _positive(batch_size=self.batch_size)
         if self.min_depth < 0:
             raise ValueError(f"min_depth must be >= 0, got {self.min_depth}")
-        missing = [s for s in SCENE_TYPES if s not in self.max_depth]
-        if missing:
-            raise ValueError(f"max_depth needs a cap for every scene type, missing {missing}")
+        _scene_table("max_depth", self.max_depth, positive=False)  # bound by min_depth below
         for scene, cap in self.max_depth.items():
             if cap <= self.min_depth:
                 raise ValueError(
