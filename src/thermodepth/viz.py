@@ -66,6 +66,26 @@ def gray_to_rgb(image: np.ndarray) -> np.ndarray:
     return np.repeat(image[:, :, None], 3, axis=2)
 
 
+def show_panel_row(
+    axes: Sequence[plt.Axes],
+    panels: Sequence[np.ndarray],
+    label: str,
+    titles: Sequence[str] | None,
+    *,
+    title_size: float,
+    label_size: float,
+) -> None:
+    """One row of an image grid: each RGB panel ``[H, W, 3]`` on its axis without ticks, column
+    titles when given (the first row), the row label on the first axis."""
+    for ax, image, title in zip(axes, panels, titles or [None] * len(panels), strict=True):
+        ax.imshow(image)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        if title is not None:
+            ax.set_title(title, fontsize=title_size)
+    axes[0].set_ylabel(label, fontsize=label_size)
+
+
 @dataclass(frozen=True)
 class QualitativeRow:
     """One row of the qualitative figure: mapped input ``[H, W]`` uint8, GT and scaled prediction
@@ -98,14 +118,8 @@ def save_qualitative_figure(rows: Sequence[QualitativeRow], path: str | Path, ti
             colorize_depth(row.gt, rng),
             colorize_depth(row.pred, rng, invalid_black=False),
         )
-        for c, image in enumerate(panels):
-            ax = axes[r, c]
-            ax.imshow(image)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if r == 0:
-                ax.set_title(("Thermal (mapped)", "GT depth", "Predicted depth")[c], fontsize=10)
-        axes[r, 0].set_ylabel(row.label, fontsize=8)
+        titles = ("Thermal (mapped)", "GT depth", "Predicted depth") if r == 0 else None
+        show_panel_row(axes[r], panels, row.label, titles, title_size=10, label_size=8)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.97))  # room for the suptitle
     return save_figure(fig, path)

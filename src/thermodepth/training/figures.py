@@ -15,7 +15,13 @@ import numpy as np
 from matplotlib.ticker import MaxNLocator
 
 from thermodepth.training.validation import ValidationImage
-from thermodepth.viz import colorize_depth, disparity_range, gray_to_rgb, save_figure
+from thermodepth.viz import (
+    colorize_depth,
+    disparity_range,
+    gray_to_rgb,
+    save_figure,
+    show_panel_row,
+)
 
 
 def _raw_display(raw: np.ndarray) -> np.ndarray:
@@ -44,14 +50,8 @@ def save_validation_panel(
             colorize_depth(pred, rng, invalid_black=False),
             colorize_depth(image.gt, rng),
         )
-        for c, panel in enumerate(panels):
-            ax = axes[r, c]
-            ax.imshow(panel)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if r == 0:
-                ax.set_title(names[c], fontsize=9)
-        axes[r, 0].set_ylabel(image.label, fontsize=7)
+        titles = names if r == 0 else None
+        show_panel_row(axes[r], panels, image.label, titles, title_size=9, label_size=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)
