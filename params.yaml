@@ -71,6 +71,7 @@ train:                      # training loop (stage: train); paper setup: profile
   weight_decay: 0.0         # Adam weight decay
   flip: true                # random horizontal flip
   max_scale_crop: 0.15      # random scale-crop up to this fraction (upstream: 15%)
+  loss_image_order: map_then_augment  # map_then_augment: flip/crop/resize the cached full-frame mapping (fast) | augment_then_map: map each augmented raw group on the fly (upstream's order); docs/upstream.md
   num_workers: 0            # DataLoader workers (0: in-process; fastest on 2 cores; results do not depend on it)
   num_val_images: 3         # validation frames in the per-epoch MLflow panel (raw, mapped, predicted, GT)
 

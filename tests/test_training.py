@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -25,6 +26,7 @@ from thermodepth.checkpoint import load_checkpoint, load_model
 from thermodepth.data.preprocess import raw_to_input
 from thermodepth.data.processed import load_sequence
 from thermodepth.mapcache import open_cache, write_cache
+from thermodepth.mapping import map_group
 from thermodepth.params import Params, load_params
 from thermodepth.training import dataset as ds
 from thermodepth.training.loop import TrainPaths, train
@@ -232,14 +234,123 @@ def test_augmentation_is_deterministic_per_key(
     assert not torch.equal(a["K"], c["K"])  # another epoch, another crop
 
 
-def test_workers_give_identical_batches(data: tuple[Path, Path], tiny_params: Params) -> None:
-    dset = _dataset(data, tiny_params)
+@pytest.mark.parametrize("order", ds.LOSS_IMAGE_ORDERS)
+def test_workers_give_identical_batches(
+    data: tuple[Path, Path], tiny_params: Params, order: str
+) -> None:
+    dset = _ordered_dataset(data, tiny_params, order)
     in_process = list(ds.make_loader(dset, 2, 6, seed=3, epoch=4, num_workers=0))
     workers = list(ds.make_loader(dset, 2, 6, seed=3, epoch=4, num_workers=2))
     assert len(in_process) == len(workers) == 3
     for x, y in zip(in_process, workers, strict=True):
         assert torch.equal(x["inputs"], y["inputs"]) and torch.equal(x["images"], y["images"])
         assert torch.equal(x["group"], y["group"])
+
+
+# --- loss image order (train.loss_image_order) -----------------------------------------------
+def _ordered_dataset(
+    data: tuple[Path, Path], params: Params, order: str, **kw: Any
+) -> ds.GroupDataset:
+    mapper = (
+        ds.GroupMapping.from_params(params.mapping, SCENE) if order != "map_then_augment" else None
+    )
+    return _dataset(data, params, loss_image_order=order, mapper=mapper, **kw)
+
+
+def _group_raw(data: tuple[Path, Path], index: int) -> np.ndarray:
+    """uint16 [L, 40, 56]: the raw frames of training group ``index`` (one training sequence)."""
+    seq = load_sequence(data[0], TRAIN_SEQ)
+    positions = open_cache(data[1]).index(TRAIN_SEQ)[index]
+    return np.stack([seq.read_thermal(int(p)) for p in positions])
+
+
+def test_group_mapping_is_the_map_stage_mapping(
+    data: tuple[Path, Path], tiny_params: Params
+) -> None:
+    mapping = ds.GroupMapping.from_params(tiny_params.mapping, SCENE)
+    assert mapping.clip_limit == tiny_params.mapping.clip_limit[SCENE]
+    cache = open_cache(data[1])
+    for g in range(cache.groups(TRAIN_SEQ).shape[0]):
+        np.testing.assert_array_equal(mapping(_group_raw(data, g)), cache.groups(TRAIN_SEQ)[g])
+
+
+def test_loss_image_orders_agree_without_augmentation(
+    data: tuple[Path, Path], tiny_params: Params
+) -> None:
+    """No flip/crop and training size == processed size: the orders must give the same bits."""
+    same_size = ds.Augmentation(40, 56, flip=True, max_scale_crop=0.15, enabled=False)
+    cached, fly = (
+        _ordered_dataset(data, tiny_params, order, augmentation=same_size)
+        for order in ("map_then_augment", "augment_then_map")
+    )
+    for index in range(len(cached)):
+        a, b = cached[(0, index)], fly[(0, index)]
+        assert torch.equal(a["images"], b["images"]) and torch.equal(a["inputs"], b["inputs"])
+        assert torch.equal(a["K"], b["K"])
+
+
+def test_augment_then_map_maps_the_augmented_raw_group(
+    data: tuple[Path, Path], tiny_params: Params
+) -> None:
+    """Loss images = map_group(flip → crop → bilinear upsize of the raw counts) / 255, recomputed
+    here with numpy/OpenCV directly; the network input is made of the same augmented counts."""
+    mp, tp, m = tiny_params.mapping, tiny_params.train, tiny_params.model
+    assert mp.method == "tctr_lde" and (tp.height, tp.width) == (48, 64)  # upsizing from 40×56
+    dset = _ordered_dataset(data, tiny_params, "augment_then_map")
+    flips = set()
+    for index in range(len(dset)):
+        win = ds.draw_window(dset.rng(2, index), dset.augmentation, 40, 56)
+        raw = _group_raw(data, index)
+        if win.flip:
+            raw = raw[:, :, ::-1]
+        crop = raw[:, win.y0 : win.y0 + win.crop_h, win.x0 : win.x0 + win.crop_w]
+        up = [
+            cv2.resize(f.astype(np.float32), (64, 48), interpolation=cv2.INTER_LINEAR) for f in crop
+        ]
+        raw_aug = np.rint(np.stack(up)).astype(np.uint16)
+        expected = map_group(raw_aug, mp.n_bins, mp.clip_limit[SCENE], mp.tile_grid) / 255.0
+        s = dset[(2, index)]
+        np.testing.assert_array_equal(s["images"][:, 0].numpy(), expected.astype(np.float32))
+        np.testing.assert_array_equal(
+            s["inputs"][:, 0].numpy(), raw_to_input(raw_aug, m.input_mean, m.input_std)
+        )
+        flips.add(win.flip)
+    assert flips == {False, True}
+
+
+def test_loss_image_orders_differ_under_flip_and_crop(
+    data: tuple[Path, Path], tiny_params: Params
+) -> None:
+    """The point of the switch: same inputs, same geometry, different loss images."""
+    cached, fly = (
+        _ordered_dataset(data, tiny_params, order)
+        for order in ("map_then_augment", "augment_then_map")
+    )
+    worst = 0.0
+    for index in range(len(cached)):
+        a, b = cached[(3, index)], fly[(3, index)]
+        assert torch.equal(a["inputs"], b["inputs"]) and torch.equal(a["K"], b["K"])
+        diff = (a["images"] - b["images"]).abs()
+        assert diff.mean() > 3 / 255, index  # not rounding: several whole levels on average
+        worst = max(worst, float(diff.max()))
+    assert worst > 20 / 255
+
+
+def test_augment_then_map_is_deterministic_per_key(
+    data: tuple[Path, Path], tiny_params: Params
+) -> None:
+    a, b = (_ordered_dataset(data, tiny_params, "augment_then_map") for _ in range(2))
+    for index in range(len(a)):
+        x, y = a[(5, index)], b[(5, index)]
+        assert torch.equal(x["images"], y["images"]) and torch.equal(x["inputs"], y["inputs"])
+    assert not torch.equal(a[(5, 0)]["images"], a[(6, 0)]["images"])  # another epoch, another crop
+
+
+def test_loss_image_order_is_checked(data: tuple[Path, Path], tiny_params: Params) -> None:
+    with pytest.raises(ValueError, match="needs a mapper"):
+        _dataset(data, tiny_params, loss_image_order="augment_then_map")
+    with pytest.raises(ValueError, match="unknown loss_image_order"):
+        _dataset(data, tiny_params, loss_image_order="map_after_augment")
 
 
 def test_sampler_covers_the_dataset() -> None:

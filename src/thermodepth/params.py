@@ -21,6 +21,9 @@ from thermodepth.config import ParamsError, from_mapping
 
 SceneType = Literal["indoor", "outdoor"]
 SCENE_TYPES: tuple[str, ...] = ("indoor", "outdoor")
+# train.loss_image_order (thermodepth.training.dataset): whether the loss images are mapped before
+# or after the shared flip / scale-crop / resize.
+LossImageOrder = Literal["map_then_augment", "augment_then_map"]
 
 
 def _positive(**values: float) -> None:
@@ -186,6 +189,7 @@ class TrainParams:
     weight_decay: float
     flip: bool
     max_scale_crop: float
+    loss_image_order: LossImageOrder
     num_workers: int
     num_val_images: int
 

@@ -1,13 +1,30 @@
 """Training samples: 3-frame groups of raw network inputs and mapped loss images, with augmentation.
 
 The network sees the *raw* thermal frames (``raw_to_input``, paper Fig. 4); the losses see the
-group-wise mapped frames from the mapping cache (TCTR + LDE, written by the map stage). Both go
-through the *same* random flip / scale-crop / resize, and the intrinsics follow every step.
+group-wise mapped frames (TCTR + LDE, :func:`thermodepth.mapping.apply_method`). Both go through
+the *same* random flip / scale-crop / resize, and the intrinsics follow every step.
+
+Order of mapping and augmentation (``train.loss_image_order``, see :class:`GroupDataset`):
+
+* ``map_then_augment`` (default): the loss images are the map stage's cache — the full processed
+  group mapped once — flipped, cropped and resized like the raw frames. Cheap (no mapping per
+  sample), but the histogram, the TCTR bins and the CLAHE tiles belong to the full frame.
+* ``augment_then_map`` (upstream ThermalMonoDepth's order, ``train.py``: ``tf_share`` then
+  ``tf_loss``): the raw group is flipped, cropped and resized first — exactly the array the
+  network input is made of — and then mapped with the map stage's own function and parameters.
+  The mapping then sees only what survives the crop, at the training resolution: the loss images
+  differ from the cached order by up to ~145 of 255 levels at 64×80 (mean 10–13 levels on the
+  synthetic data). Most of it is TCTR's: the resized group has another histogram and range, and
+  a non-linear map of averaged counts is not the average of mapped counts (docs/upstream.md).
+
+The network inputs are the same under both orders (bit for bit); with augmentation disabled
+(``Augmentation.enabled=False``, validation-style) the order still applies to the resize.
 
 Determinism: each sample is drawn with its own ``numpy.random.Generator`` seeded from
 ``(seed, epoch, index)`` — the sampler hands the dataset ``(epoch, index)`` keys — so the
 augmentation of a sample depends neither on the order of loading nor on which DataLoader worker
-loads it, and a resumed run sees exactly the batches of an uninterrupted one.
+loads it, and a resumed run sees exactly the batches of an uninterrupted one. The mapping is a
+pure function of the augmented group, so this holds under both orders.
 """
 
 from __future__ import annotations
@@ -15,6 +32,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import get_args
 
 import cv2
 import numpy as np
@@ -23,13 +41,41 @@ import torch
 from thermodepth.data.preprocess import raw_to_input, resize_thermal
 from thermodepth.data.processed import ProcessedSequence, load_sequence
 from thermodepth.mapcache import MappingCache
+from thermodepth.mapping import apply_method
+from thermodepth.params import LossImageOrder, MappingParams
 
 # Distinct stream tags so the sampler's and the augmentation's generators never coincide.
 _STREAM_SAMPLER = 1
 _STREAM_AUGMENT = 2
 
+LOSS_IMAGE_ORDERS: tuple[str, ...] = get_args(LossImageOrder)
+
 Mapper = Callable[[np.ndarray], np.ndarray]
-"""On-the-fly mapping: raw group uint16 ``[L, H, W]`` → uint8 ``[L, H, W]`` (benchmarks only)."""
+"""On-the-fly mapping: raw group uint16 ``[L, H, W]`` → uint8 ``[L, H, W]``."""
+
+
+@dataclass(frozen=True)
+class GroupMapping:
+    """The map stage's mapping of one scene type, as a :data:`Mapper`.
+
+    Same function (:func:`~thermodepth.mapping.apply_method`) and parameters as
+    :func:`thermodepth.mapcache.write_cache`: ``mapping.method``, ``n_bins``, this scene's
+    ``clip_limit`` and ``tile_grid``, so the two loss-image orders differ only in the order.
+    """
+
+    method: str
+    n_bins: int
+    clip_limit: float
+    tile_grid: int
+
+    @classmethod
+    def from_params(cls, params: MappingParams, scene: str) -> GroupMapping:
+        """The mapping of ``scene`` (``indoor``/``outdoor``) from the ``mapping`` section."""
+        return cls(params.method, params.n_bins, params.clip_for(scene), params.tile_grid)
+
+    def __call__(self, raw: np.ndarray) -> np.ndarray:
+        """Raw group ``[L, H, W]`` (uint16) → mapped uint8 ``[L, H, W]``."""
+        return apply_method(raw, self.method, self.n_bins, self.clip_limit, self.tile_grid)
 
 
 @dataclass(frozen=True)
@@ -148,15 +194,29 @@ class GroupDataset(torch.utils.data.Dataset):
     **Batch schema** (one sample; the default collate adds a leading batch dimension ``B``):
 
     ``"inputs"``  float32 ``[L, 1, h, w]`` — network inputs, ``raw_to_input(raw, model.input_mean,
-                  model.input_std)`` of the raw frames, time order (target in the middle).
-    ``"images"``  float32 ``[L, 1, h, w]`` — loss images, the cached mapped group / 255 in [0, 1].
+                  model.input_std)`` of the augmented raw frames, time order (target in the
+                  middle); the same under both ``loss_image_order`` values.
+    ``"images"``  float32 ``[L, 1, h, w]`` — loss images, mapped group / 255 in [0, 1]:
+                  ``map_then_augment``: augment(cache group / 255);
+                  ``augment_then_map``: mapper(augment(raw)) / 255 (upstream's order).
     ``"K"``       float32 ``[3, 3]`` — intrinsics of the augmented ``h × w`` images.
     ``"depth"``   float32 ``[1, h, w]`` — GT z-depth of the target in metres, 0 = no measurement
                   (only when ``with_depth``; nearest-neighbour resized).
     ``"sequence"``int — position of the sample's sequence in :attr:`sequences`.
     ``"group"``   int — group number inside that sequence.
 
-    ``h, w`` = ``train.height, train.width``; ``L`` = ``mapping.sequence_length``.
+    ``h, w`` = ``train.height, train.width``; ``L`` = ``mapping.sequence_length``;
+    augment = :func:`apply_window` with the sample's :class:`CropWindow`.
+
+    Args:
+        loss_image_order: ``train.loss_image_order`` (module docstring). Why it matters: the
+            TCTR histogram and the CLAHE tiles are computed over the pixels the mapping sees, so
+            mapping the full frame and then cropping is not the same image as cropping and then
+            mapping; upstream does the latter (its ``tf_loss`` runs after ``tf_share``).
+        mapper: the mapping applied on the fly, normally :meth:`GroupMapping.from_params` of
+            the cache's ``mapping`` params and scene. Required under ``augment_then_map`` (applied
+            to the augmented raw group); under ``map_then_augment`` optional: given, it maps the
+            full raw group per sample instead of reading the cache (benchmarks, tests).
     """
 
     def __init__(
@@ -168,8 +228,16 @@ class GroupDataset(torch.utils.data.Dataset):
         input_std: float,
         seed: int,
         with_depth: bool = False,
+        loss_image_order: LossImageOrder = "map_then_augment",
         mapper: Mapper | None = None,
     ) -> None:
+        if loss_image_order not in LOSS_IMAGE_ORDERS:
+            raise ValueError(
+                f"unknown loss_image_order {loss_image_order!r} (known: "
+                f"{', '.join(LOSS_IMAGE_ORDERS)})"
+            )
+        if loss_image_order == "augment_then_map" and mapper is None:
+            raise ValueError("loss_image_order augment_then_map needs a mapper (GroupMapping)")
         self.sequences = list(sequences)
         self.cache = cache
         self.augmentation = augmentation
@@ -177,6 +245,7 @@ class GroupDataset(torch.utils.data.Dataset):
         self.input_std = input_std
         self.seed = seed
         self.with_depth = with_depth
+        self.loss_image_order = loss_image_order
         self.mapper = mapper
         self._groups = [cache.groups(s.name) for s in self.sequences]
         self._index = [np.asarray(cache.index(s.name), dtype=np.int64) for s in self.sequences]
@@ -201,26 +270,34 @@ class GroupDataset(torch.utils.data.Dataset):
         """The generator of one sample's augmentation."""
         return np.random.default_rng([self.seed, _STREAM_AUGMENT, epoch, index])
 
+    def _full_frame_mapping(self, si: int, g: int, raw: np.ndarray) -> np.ndarray:
+        """uint8 ``[L, H, W]``: the mapped full processed group (cache, or mapper on the fly)."""
+        mapped = self.mapper(raw) if self.mapper is not None else np.asarray(self._groups[si][g])
+        if mapped.shape != raw.shape:
+            raise ValueError(
+                f"mapping cache: {self.sequences[si].name} group {g}: mapped {mapped.shape} vs"
+                f" raw {raw.shape} (cache written at another processed size?)"
+            )
+        return mapped
+
     def __getitem__(self, key: tuple[int, int]) -> dict[str, torch.Tensor | int]:
         epoch, index = key
         si, g = self._items[index]
         seq = self.sequences[si]
         positions = self._index[si][g]
         raw = np.stack([seq.read_thermal(int(p)) for p in positions])  # uint16 [L, H, W]
-        mapped = self.mapper(raw) if self.mapper is not None else np.asarray(self._groups[si][g])
-        if mapped.shape != raw.shape:
-            raise ValueError(
-                f"mapping cache: {seq.name} group {g}: mapped {mapped.shape} vs raw {raw.shape}"
-                " (cache written at another processed size?)"
-            )
         src_h, src_w = raw.shape[1:]
         aug = self.augmentation
         window = draw_window(self.rng(epoch, index), aug, src_h, src_w)
+        raw_aug = apply_window(raw, window, aug.height, aug.width)  # uint16 [L, h, w]
         # Resize the raw counts, then normalize: the order of predict.prepare_inputs.
-        inputs = raw_to_input(
-            apply_window(raw, window, aug.height, aug.width), self.input_mean, self.input_std
-        )
-        images = apply_window(mapped.astype(np.float32) / 255.0, window, aug.height, aug.width)
+        inputs = raw_to_input(raw_aug, self.input_mean, self.input_std)
+        if self.loss_image_order == "augment_then_map":
+            assert self.mapper is not None  # checked in __init__
+            images = self.mapper(raw_aug).astype(np.float32) / np.float32(255.0)
+        else:
+            mapped = self._full_frame_mapping(si, g, raw)
+            images = apply_window(mapped.astype(np.float32) / 255.0, window, aug.height, aug.width)
         K = window_intrinsics(seq.K, window, src_w, aug.height, aug.width)
         sample: dict[str, torch.Tensor | int] = {
             "inputs": torch.from_numpy(inputs[:, None]),

@@ -34,6 +34,7 @@ from thermodepth.stage import StageError
 from thermodepth.training.dataset import (
     Augmentation,
     GroupDataset,
+    GroupMapping,
     make_loader,
     processed_sequences,
 )
@@ -306,6 +307,11 @@ def train(
         params.model.input_std,
         seed=tp.seed,
         with_depth=tp.mode == "supervised",
+        loss_image_order=tp.loss_image_order,
+        # augment_then_map maps each augmented group with the map stage's function and params.
+        mapper=GroupMapping.from_params(params.mapping, scene)
+        if tp.loss_image_order == "augment_then_map"
+        else None,
     )
     # epoch_size 0: one pass over the training groups per epoch (upstream's --epoch-size 0).
     iterations = tp.epoch_size or max(1, len(dataset) // tp.batch_size)
