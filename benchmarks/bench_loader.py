@@ -1,19 +1,25 @@
-"""Training data loader: samples/s vs. what a train step consumes, and cache vs. on-the-fly mapping.
+"""Training data loader: samples/s vs. what a train step consumes, per loss-image order.
 
-Three numbers, measured in one run, single-threaded (shared 2-core machines):
+Four numbers, measured in one run, single-threaded (shared 2-core machines):
 
-- ``loader (cache)``: samples/s of :class:`thermodepth.training.dataset.GroupDataset` reading
-  the mapped loss images from the mapping cache (this pipeline), in-process (``num_workers 0``);
-- ``loader (on the fly)``: the same with the group mapped per sample (``mapping.method`` on the
-  raw group, TCTR + CLAHE), upstream's way;
+- ``loader (cache)``: samples/s of :class:`thermodepth.training.dataset.GroupDataset` under
+  ``train.loss_image_order: map_then_augment``, reading the mapped loss images from the mapping
+  cache (the default), in-process (``num_workers 0``);
+- ``loader (full frame, on the fly)``: the same order with the full processed group mapped per
+  sample (``mapping.method`` on the raw group, TCTR + CLAHE): what the cache saves;
+- ``loader (augment_then_map)``: upstream's order, the augmented raw group (training size)
+  mapped per sample with the map stage's function
+  (:class:`~thermodepth.training.dataset.GroupMapping`);
 - ``train step``: samples/s one :func:`thermodepth.training.loop.train_step` consumes (batch
   ``train.batch_size`` at ``train.height × train.width``, forward + backward + Adam).
 
-Target: loader ≥ 5× the consumption, so data loading is never the bottleneck in-process.
+Target: each order's loader ≥ 5× the consumption, so data loading is never the bottleneck
+in-process.
 Data: ``--processed``/``--cache`` (default ``data/processed`` and ``data/mapped/indoor`` if the
 pipeline has run), else a temporary dataset of random raw-looking 256×320 frames.
 
-Usage: ``python benchmarks/bench_loader.py [--samples 64] [--steps 3] [--repeats 5]``
+Usage: ``python benchmarks/bench_loader.py [--samples 64] [--steps 3] [--repeats 5]
+[--params params.yaml]`` (e.g. a file made by ``pipeline/apply_profile.py profiles/paper.yaml``).
 """
 
 from __future__ import annotations
@@ -30,9 +36,13 @@ import torch
 
 from thermodepth.data import layout
 from thermodepth.mapcache import open_cache, write_cache
-from thermodepth.mapping import apply_method
 from thermodepth.params import Params, load_params
-from thermodepth.training.dataset import Augmentation, GroupDataset, processed_sequences
+from thermodepth.training.dataset import (
+    Augmentation,
+    GroupDataset,
+    GroupMapping,
+    processed_sequences,
+)
 from thermodepth.training.loop import train_step
 
 
@@ -104,9 +114,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--params", type=Path, default=Path("params.yaml"))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    params = load_params()
+    params = load_params(args.params)
     mp = params.mapping
     with tempfile.TemporaryDirectory() as tmp:
         processed, cache_dir = args.processed, args.cache
@@ -121,26 +132,33 @@ def main() -> None:
         seqs = processed_sequences(processed, cache.sequences_in("train"))
         tp = params.train
         aug = Augmentation(tp.height, tp.width, tp.flip, tp.max_scale_crop)
-        clip = mp.clip_for(args.scene)
+        mapping = GroupMapping.from_params(mp, args.scene)
 
-        def on_the_fly(raw: np.ndarray) -> np.ndarray:
-            return apply_method(raw, mp.method, mp.n_bins, clip, mp.tile_grid)
-
-        def make(mapper: object = None) -> GroupDataset:
+        def make(
+            order: str = "map_then_augment", mapper: GroupMapping | None = None
+        ) -> GroupDataset:
             return GroupDataset(
                 seqs, cache, aug, params.model.input_mean, params.model.input_std,
-                seed=0, mapper=mapper,  # type: ignore[arg-type]
+                seed=0, loss_image_order=order, mapper=mapper,  # type: ignore[arg-type]
             )  # fmt: skip
 
-        cached, fly = _rates([make(), make(on_the_fly)], args.samples, args.repeats)
+        variants = [make(), make(mapper=mapping), make("augment_then_map", mapping)]
+        cached, fly, after = _rates(variants, args.samples, args.repeats)
         step = _step_rate(make(), params, args.steps)
+        processed_size = "x".join(map(str, cache.groups(seqs[0].name).shape[2:]))
     print(f"data: {source}; {len(seqs)} training sequences; {args.threads} thread(s)")
-    print(f"train resolution {tp.height}x{tp.width}, batch {tp.batch_size}, method {mp.method}")
-    print(f"loader (cache)       {cached:8.1f} samples/s")
-    print(f"loader (on the fly)  {fly:8.1f} samples/s   cache speed-up {cached / fly:5.2f}x")
-    print(f"train step consumes  {step:8.2f} samples/s")
-    verdict = "OK" if cached / step >= 5 else "BELOW TARGET"
-    print(f"loader / consumption {cached / step:8.1f}x  (target >= 5x: {verdict})")
+    print(
+        f"processed {processed_size}, train resolution {tp.height}x{tp.width}, "
+        f"batch {tp.batch_size}, method {mp.method}"
+    )
+    print(f"train step consumes              {step:8.2f} samples/s")
+    for name, rate in (
+        ("cache", cached), ("full frame, on the fly", fly), ("augment_then_map", after)
+    ):  # fmt: skip
+        print(f"loader ({name + ')':24s} {rate:8.1f} samples/s  ({rate / cached:4.2f}x cache)")
+    for name, rate in (("map_then_augment", cached), ("augment_then_map", after)):
+        verdict = "OK" if rate / step >= 5 else "BELOW TARGET"
+        print(f"loader / consumption, {name:16s} {rate / step:8.1f}x  (target >= 5x: {verdict})")
 
 
 if __name__ == "__main__":
