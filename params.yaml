@@ -54,6 +54,10 @@ loss:                       # self-supervised loss, Eq. (3)-(9)
   num_scales: 1             # decoder scales used in the loss (upstream: 1)
   padding_mode: zeros       # grid_sample padding for warping: zeros | border
   mean_over: valid_points   # denominator of L_rec, L_gc: valid_points = |V_p| (Eq. 7, 9) | masked_points = |V_p & M_sp| (upstream code)
+  image_normalization: unit # image every loss term sees: unit = mapped/255 in [0, 1] | upstream = (mapped/255 - 0.45)/0.225, the official Normalize (L1 clamp, SSIM constants, edge weights, auto-mask all on it)
+  out_of_view: blend        # warp samples of points outside the ref image: blend = bilinear border/padding mix, with gradient | zero = exactly 0, no gradient (upstream; needs padding_mode zeros)
+  smoothness: target_disparity  # L_sm on: target_disparity = mean-normalized target disparity (paper Eq. 5) | all_depth = mean-normalized depth of target + both references, summed (upstream code; its scripts use lambda_sm 0.01)
+  static_mask_ssim: as_pe    # auto-mask M_sp's unwarped error L_pe(I_t, I_s): as_pe = same L_pe as the warped side (Eq. 9) | always = always with SSIM (upstream code; differs only when with_ssim is false)
   min_valid_fraction: 0.05  # a pair term with fewer valid pixels than this fraction is counted as degenerate (logged)
   silog_lambda: 0.5         # supervised mode: scale-invariant log loss weight (Eigen et al. 2014: 0.5; 1 = fully scale invariant)
 

@@ -223,3 +223,43 @@ def test_gt_depth_and_pose_reconstruct_synthetic_frame(name: str) -> None:
     assert float(err.median()) < 0.5 * float(wrong_err.median())
     assert float(g_diff.median()) < 1e-3  # GT depths agree once warped (scale-exact geometry)
     assert float(wrong_g.median()) > 10 * float(g_diff.median())
+
+
+def test_out_of_view_zero_gives_exact_zeros_without_gradient() -> None:
+    # x translation by 2.5 px: tgt columns u >= w - 3 project beyond the last ref pixel centre.
+    # Column w - 3 lands half a pixel past it: "blend" mixes the border pixel with the zero
+    # padding (0.5 · ref[w-1], with a coordinate gradient), "zero" (upstream) gives exactly 0.
+    f, z, h, w = 40.0, 4.0, 6, 12
+    ref = torch.rand(1, 1, h, w, dtype=torch.float64) + 0.5
+    ref_depth = torch.rand(1, 1, h, w, dtype=torch.float64) + 3.0
+    K = intrinsics(1, h, w, f, dtype=torch.float64)
+    weights = torch.rand(1, 1, h, w, dtype=torch.float64)
+
+    def run(mode: str):
+        """The warp and the gradients (depth, pose) of a weighted sum over invalid samples."""
+        depth = torch.full((1, 1, h, w), z, dtype=torch.float64, requires_grad=True)
+        vec = torch.zeros(1, 6, dtype=torch.float64)
+        vec[0, 0] = 2.5 * z / f
+        vec.requires_grad_()
+        warp = depth_consistency_warp(ref, depth, ref_depth, pose_vec2mat(vec), K, "zeros", mode)
+        assert warp.ref_depth_warped is not None
+        invalid = 1.0 - warp.valid
+        out = ((warp.ref_img_warped + warp.ref_depth_warped) * weights * invalid).sum()
+        return warp, *torch.autograd.grad(out, (depth, vec))
+
+    blend, g_depth_blend, g_pose_blend = run("blend")
+    zero, g_depth, g_pose = run("zero")
+    invalid = ~zero.valid.bool()
+    assert bool(invalid[..., w - 3 :].all()) and not bool(invalid[..., : w - 3].any())
+    torch.testing.assert_close(zero.valid, blend.valid)  # V_p does not depend on the switch
+    assert bool((zero.ref_img_warped[invalid] == 0).all())
+    assert bool((zero.ref_depth_warped[invalid] == 0).all())  # type: ignore[index]
+    torch.testing.assert_close(zero.ref_img_warped[~invalid], blend.ref_img_warped[~invalid])
+    assert float(g_depth.abs().max()) == 0.0 and float(g_pose.abs().max()) == 0.0
+    # the blend it replaces: half the border pixel, and a gradient
+    torch.testing.assert_close(blend.ref_img_warped[..., w - 3], 0.5 * ref[..., w - 1])
+    assert float(g_pose_blend[0, 0].abs()) > 1.0 and float(g_depth_blend.abs().max()) > 0.1
+    with pytest.raises(ValueError, match="padding_mode"):
+        depth_consistency_warp(
+            ref, ref_depth, None, torch.eye(4).double()[None], K, "border", "zero"
+        )

@@ -257,3 +257,150 @@ def test_supervised_scale_invariant_log_loss(params: LossParams) -> None:
     expected = (d**2).mean() - 0.5 * d.mean() ** 2
     got = float(scale_invariant_log_loss(scaled * 1.3 + 0.2, gt, 0.5))
     assert got == pytest.approx(expected, rel=1e-5)
+
+
+def upstream_switches(params: LossParams) -> LossParams:
+    """Every loss-side switch on the official code's value (lambda_sm as its scripts)."""
+    return dataclasses.replace(
+        params,
+        image_normalization="upstream",
+        out_of_view="zero",
+        smoothness="all_depth",
+        static_mask_ssim="always",
+        mean_over="masked_points",
+        padding_mode="zeros",
+        lambda_sm=0.01,
+    )
+
+
+def test_loss_image_normalization_reaches_l1_clamp_and_ssim(params: LossParams) -> None:
+    # Constant images a (target), b (references), identity pose, equal depths: every pair term
+    # is L_pe(a, b) on all pixels. Under "upstream" the terms see a' = (a − .45)/.225: here
+    # |a' − b'| = 1.78 is clamped to 1, and SSIM's luminance term has means of opposite sign.
+    a, b, h, w = 0.2, 0.6, 6, 8
+    f64 = torch.float64
+    tgt = torch.full((1, 1, h, w), a, dtype=f64)
+    refs = [torch.full((1, 1, h, w), b, dtype=f64)] * 2
+    depth = [torch.full((1, 1, h, w), 4.0, dtype=f64)]
+    zero_pose = [torch.zeros(1, 6, dtype=f64)] * 2
+    K = intrinsics(1, h, w, 10.0, f64)
+    base = dataclasses.replace(params, with_auto_mask=False)  # identity: M_sp would be empty
+
+    def expected_pe(x: float, y: float) -> float:
+        s = (2 * x * y + SSIM_C1) / (x * x + y * y + SSIM_C1)
+        dssim = min(max((1 - s) / 2, 0.0), 1.0)
+        return base.ssim_weight * dssim + (1 - base.ssim_weight) * min(abs(x - y), 1.0)
+
+    norm = lambda v: (v - 0.45) / 0.225  # noqa: E731
+    for mode, want in (("unit", expected_pe(a, b)), ("upstream", expected_pe(norm(a), norm(b)))):
+        p = dataclasses.replace(base, image_normalization=mode)
+        terms = compute_losses(tgt, refs, depth, [depth, depth], zero_pose, zero_pose, K, p)
+        assert float(terms.photometric) == pytest.approx(4 * want, rel=1e-9)
+    assert abs(norm(a) - norm(b)) > 1.0  # the clamp did bind
+    assert expected_pe(norm(a), norm(b)) > 2 * expected_pe(a, b)
+
+
+def test_loss_image_normalization_reaches_smoothness_edges(params: LossParams) -> None:
+    # A disparity step under an image step of 0.18: edge weight exp(−0.18) on [0, 1] images,
+    # exp(−0.18 / 0.225) = exp(−0.8) on upstream's normalized ones.
+    h, w, c = 4, 6, 3
+    disp = torch.ones(1, 1, h, w)
+    disp[..., c:] = 3.0
+    img = torch.zeros(1, 1, h, w)
+    img[..., c:] = 0.18
+    flat = (2.0 / float(disp.mean())) / (w - 1)  # smoothness of the step without an edge
+    depth = [1.0 / disp]
+    pose = [torch.zeros(1, 6)]
+    K = intrinsics(1, h, w, 10.0)
+    for mode, weight in (("unit", math.exp(-0.18)), ("upstream", math.exp(-0.8))):
+        p = dataclasses.replace(params, image_normalization=mode)
+        terms = compute_losses(img, [img], depth, [depth], pose, pose, K, p)
+        assert float(terms.smoothness) == pytest.approx(flat * weight, rel=1e-5)
+
+
+def _numpy_edge_aware_smoothness(values: np.ndarray, img: np.ndarray) -> float:
+    """Independent L_sm: mean-normalize per image, |∂x|·exp(−|∂x I|) + |∂y|·exp(−|∂y I|)."""
+    v = values / (values.mean(axis=(2, 3), keepdims=True) + 1e-7)
+    gx = np.abs(np.diff(v, axis=3)) * np.exp(-np.abs(np.diff(img, axis=3)).mean(1, keepdims=True))
+    gy = np.abs(np.diff(v, axis=2)) * np.exp(-np.abs(np.diff(img, axis=2)).mean(1, keepdims=True))
+    return float(gx.mean() + gy.mean())
+
+
+def test_smoothness_all_depth_sums_depth_of_the_three_frames(params: LossParams) -> None:
+    b, h, w = 2, 10, 12
+    f64 = torch.float64
+    imgs = [torch.rand(b, 1, h, w, dtype=f64) for _ in range(3)]
+    depths = [(torch.rand(b, 1, h, w, dtype=f64) * 4 + 1).requires_grad_() for _ in range(3)]
+    poses = [torch.randn(b, 6, dtype=f64) * 0.01 for _ in range(2)]
+    K = intrinsics(b, h, w, 10.0, f64)
+
+    def run(p: LossParams):
+        return compute_losses(imgs[1], [imgs[0], imgs[2]], [depths[1]], [[depths[0]], [depths[2]]],
+                              poses, [-q for q in poses], K, p)  # fmt: skip
+
+    all_depth = dataclasses.replace(params, smoothness="all_depth")
+    terms = run(all_depth)
+    expected = sum(
+        _numpy_edge_aware_smoothness(d.detach().numpy(), i.numpy())
+        for d, i in zip(depths, imgs, strict=True)
+    )
+    assert float(terms.smoothness.detach()) == pytest.approx(expected, rel=1e-10)
+    rest = terms.photometric + all_depth.lambda_gc * terms.geometric
+    assert float((terms.total - rest).detach()) == pytest.approx(
+        all_depth.lambda_sm * expected, rel=1e-9
+    )
+    grads = torch.autograd.grad(terms.smoothness, depths)
+    assert all(float(g.abs().sum()) > 0 for g in grads)  # the references are smoothed too
+    # paper Eq. (5): the target's disparity only; the references get no smoothness gradient
+    paper = run(dataclasses.replace(params, smoothness="target_disparity"))
+    expected_paper = _numpy_edge_aware_smoothness(1.0 / depths[1].detach().numpy(), imgs[1].numpy())
+    assert float(paper.smoothness.detach()) == pytest.approx(expected_paper, rel=1e-10)
+    grads = torch.autograd.grad(paper.smoothness, depths, allow_unused=True)
+    assert grads[0] is None and grads[2] is None and float(grads[1].abs().sum()) > 0
+
+
+def test_static_mask_ssim_always_uses_ssim_on_the_unwarped_side(params: LossParams) -> None:
+    tgt, refs, depth, poses, _, K = shifted_group()
+    noisy = depth[0] * (1 + 0.2 * torch.rand_like(depth[0]))
+    base = dataclasses.replace(params, with_ssim=False, with_mask=False, mean_over="masked_points")
+    from thermodepth.geometry import depth_consistency_warp
+
+    warp = depth_consistency_warp(refs[0], noisy, depth[0], pose_vec2mat(poses[0]), K)
+    l1 = (tgt - warp.ref_img_warped).abs()
+    l1_unwarped = (tgt - refs[0]).abs()
+    dssim_unwarped = ((1 - ssim(tgt, refs[0])) / 2).clamp(0, 1)
+    pe_unwarped = base.ssim_weight * dssim_unwarped + (1 - base.ssim_weight) * l1_unwarped
+    counts = {}
+    for mode, reference in (("as_pe", l1_unwarped), ("always", pe_unwarped)):
+        got = pair_losses(tgt, refs[0], noisy, depth[0], poses[0], K,
+                          dataclasses.replace(base, static_mask_ssim=mode))  # fmt: skip
+        mask = warp.valid * (l1 < reference).float()
+        assert float(got.valid_pixels) == float(mask.sum())
+        assert float(got.reconstruction) == pytest.approx(float((l1 * mask).sum() / mask.sum()))
+        counts[mode] = float(mask.sum())
+    assert counts["as_pe"] != counts["always"]
+    # with SSIM on (the official recipe) the two values are the same computation
+    with_ssim = dataclasses.replace(base, with_ssim=True)
+    same = [pair_losses(tgt, refs[0], noisy, depth[0], poses[0], K,
+                        dataclasses.replace(with_ssim, static_mask_ssim=m)).reconstruction
+            for m in ("as_pe", "always")]  # fmt: skip
+    assert float(same[0]) == float(same[1])
+
+
+def test_upstream_switches_are_validated_and_differentiable(params: LossParams) -> None:
+    with pytest.raises(ValueError, match="padding_mode"):
+        dataclasses.replace(params, out_of_view="zero", padding_mode="border")
+    h, w = 6, 8
+    p = dataclasses.replace(upstream_switches(params), with_auto_mask=False)
+    f64 = torch.float64
+    tgt, ref = torch.rand(1, 1, h, w, dtype=f64), torch.rand(1, 1, h, w, dtype=f64)
+    tgt_depth = (torch.rand(1, 1, h, w, dtype=f64) + 3).requires_grad_()
+    ref_depth = (torch.rand(1, 1, h, w, dtype=f64) + 3).requires_grad_()
+    pose = (torch.randn(1, 6, dtype=f64) * 0.01).requires_grad_()
+    K = intrinsics(1, h, w, 6.0, f64)
+
+    def fn(tgt_depth, ref_depth, pose):
+        terms = compute_losses(tgt, [ref], [tgt_depth], [[ref_depth]], [pose], [-pose], K, p)
+        return terms.total
+
+    assert torch.autograd.gradcheck(fn, (tgt_depth, ref_depth, pose), eps=1e-6, atol=1e-5)

@@ -10,7 +10,18 @@ Conventions (docs/architecture.md):
 - Intrinsics ``K`` are in pixels with pixel centres at integer coordinates, so pixel ``u`` maps
   to the normalized sampling coordinate ``2u / (W - 1) - 1`` with ``align_corners=True``.
   (Upstream uses that normalization with ``align_corners=False``, which samples half a pixel
-  off and slightly rescaled; here an identity pose reproduces the image exactly.)
+  off and slightly rescaled; here an identity pose reproduces the image exactly. A deliberate
+  deviation, kept whatever ``loss.out_of_view`` says; docs/upstream.md.)
+- Samples of points that are not valid (outside the ref image or behind its camera), i.e.
+  ``out_of_view``: ``"blend"`` keeps what bilinear ``grid_sample`` gives there (up to one pixel
+  beyond the border a blend of the border pixel and the padding, with a gradient w.r.t. the
+  sampling coordinates, hence depth and pose); ``"zero"`` sets them to exactly 0 with no
+  gradient, as upstream's ``cam2pixel`` does with zeros padding (it moves every normalized
+  coordinate outside [-1, 1] to 2). Both leave V_p unchanged; the difference reaches the loss
+  through the 3×3 SSIM windows of valid pixels next to invalid ones. V_p accepts
+  ``VALID_TOLERANCE_PX`` beyond the outer pixel centres (upstream: strictly |coordinate| ≤ 1),
+  so that identity-pose round-off keeps the border valid; measured effect on the official loss
+  ~2e-6 relative in value, ≤1e-2 relative L2 in gradient (docs/upstream.md).
 
 Device and dtype always follow the inputs.
 
@@ -34,6 +45,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 PaddingMode = Literal["zeros", "border"]
+OutOfView = Literal["blend", "zero"]
 
 # Points closer than this to the reference camera plane (metres) are not projectable; the
 # division uses the same floor (SC-SfMLearner's cam2pixel clamps Z at 1e-3).
@@ -246,6 +258,7 @@ def inverse_warp(
     ref_T_tgt: Tensor,
     K: Tensor,
     padding_mode: PaddingMode = "zeros",
+    out_of_view: OutOfView = "blend",
 ) -> tuple[Tensor, Tensor]:
     """Synthesize the tgt view from the ref image (Zhou et al. inverse warping), bilinear.
 
@@ -258,12 +271,14 @@ def inverse_warp(
         ref_T_tgt: ``[B, 4, 4]`` or ``[B, 3, 4]``.
         K: ``[B, 3, 3]`` intrinsics at this resolution (same camera for both views).
         padding_mode: ``grid_sample`` padding outside the ref image.
+        out_of_view: ``"blend"`` | ``"zero"`` (samples of invalid points exactly 0, no
+            gradient; upstream), see the module doc.
 
     Returns:
         ``warped`` ``[B, C, H, W]`` (ref image seen from tgt) and ``valid`` ``[B, 1, H, W]``
         (1 where the tgt point projects inside the ref image and in front of its camera).
     """
-    warp = depth_consistency_warp(ref_img, tgt_depth, None, ref_T_tgt, K, padding_mode)
+    warp = depth_consistency_warp(ref_img, tgt_depth, None, ref_T_tgt, K, padding_mode, out_of_view)
     return warp.ref_img_warped, warp.valid
 
 
@@ -294,6 +309,7 @@ def depth_consistency_warp(
     ref_T_tgt: Tensor,
     K: Tensor,
     padding_mode: PaddingMode = "zeros",
+    out_of_view: OutOfView = "blend",
 ) -> DepthWarp:
     """Inverse warp of the ref image and ref depth onto the tgt grid, as SC-SfMLearner's
     ``inverse_warp2``: the inputs of Eq. (6), ``G_diff = |D̃_t − D'_t| / (D̃_t + D'_t)``.
@@ -305,6 +321,9 @@ def depth_consistency_warp(
         ref_T_tgt: ``[B, 4, 4]`` or ``[B, 3, 4]``.
         K: ``[B, 3, 3]``.
         padding_mode: ``grid_sample`` padding outside the ref image.
+        out_of_view: ``"blend"`` | ``"zero"``: what the image and depth samples of invalid
+            points are (module doc); ``"zero"`` needs ``padding_mode="zeros"`` (upstream does
+            it only there).
 
     Returns:
         :class:`DepthWarp`.
@@ -314,8 +333,23 @@ def depth_consistency_warp(
     check_shape("ref_img", ref_img, (b, None, h, w))
     if ref_depth is not None:
         check_shape("ref_depth", ref_depth, (b, 1, h, w))
+    if out_of_view not in ("blend", "zero"):
+        raise ValueError(f"out_of_view: expected 'blend' or 'zero', got {out_of_view!r}")
+    if out_of_view == "zero" and padding_mode != "zeros":
+        raise ValueError(f"out_of_view='zero' needs padding_mode='zeros', got {padding_mode!r}")
     grid, valid, z = _warp_grid(tgt_depth, ref_T_tgt, K)
     sample = {"padding_mode": padding_mode, "mode": "bilinear", "align_corners": True}
-    warped = F.grid_sample(ref_img, grid, **sample)
-    ref_depth_warped = None if ref_depth is None else F.grid_sample(ref_depth, grid, **sample)
+
+    def sample_at_grid(src: Tensor) -> Tensor:
+        out = F.grid_sample(src, grid, **sample)
+        if out_of_view == "zero":
+            # where() passes no gradient to the discarded samples, so neither the coordinates
+            # nor the depth and pose behind them get any from an invalid point.
+            out = torch.where(
+                valid.bool(), out, torch.zeros((), dtype=out.dtype, device=out.device)
+            )
+        return out
+
+    warped = sample_at_grid(ref_img)
+    ref_depth_warped = None if ref_depth is None else sample_at_grid(ref_depth)
     return DepthWarp(warped, valid, z.clamp(min=MIN_PROJECTED_DEPTH), ref_depth_warped)

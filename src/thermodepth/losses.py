@@ -1,6 +1,6 @@
 """Self-supervised training losses, paper Eq. (3)–(9), and a supervised scale-invariant loss.
 
-For one target/reference pair (paper notation, ``I`` = mapped loss image in [0, 1]):
+For one target/reference pair (paper notation, ``I`` = the loss image, see below):
 
 - L_pe, Eq. (4): ``γ/2 · (1 − SSIM(I_t, Ĩ_t)) + (1 − γ) · |I_t − Ĩ_t|`` per pixel, SSIM on 3×3
   windows with reflection padding (Monodepth2). Without SSIM, L_pe is the L1 term alone
@@ -11,14 +11,25 @@ For one target/reference pair (paper notation, ``I`` = mapped loss image in [0, 
 - L_rec, Eq. (9): mean over V_p of ``M_gp · M_sp · L_pe`` with ``M_gp = 1 − G_diff`` and
   ``M_sp = [L_pe(I_t, Ĩ_t) < L_pe(I_t, I_s)]``.
 - L_sm, Eq. (5): edge-aware smoothness of the mean-normalized target disparity, edges from the
-  mapped target image (Monodepth2/SC-SfMLearner ``get_smooth_loss``: means, not sums, so the
-  paper's λ_sm keeps its upstream meaning).
+  target loss image (Monodepth2/SC-SfMLearner ``get_smooth_loss``: means, not sums, so the
+  paper's λ_sm keeps its upstream meaning). ``loss.smoothness: all_depth`` is the official
+  code's version instead: the same term on mean-normalized *depth*, summed over the target and
+  both references (each with its own image's edges).
 - L_total, Eq. (3): ``L_rec + λ_gc L_gc + λ_sm L_sm``.
 
 As upstream (SC-SfMLearner ``compute_photo_and_geometry_loss``), L_rec and L_gc are **summed**
 over both references, both directions (tgt←ref with ``ref_T_tgt`` and ref←tgt with
 ``tgt_T_ref``) and the first ``loss.num_scales`` decoder scales (depth upsampled to full
 resolution, nearest). The paper's λ values were tuned on that sum.
+
+Loss images: the callers pass the mapped images as ``uint8 / 255`` in [0, 1].
+``loss.image_normalization: unit`` uses them as they are (the SSIM constants are defined for
+that range); ``upstream`` first applies the official code's ``Normalize(0.45, 0.225)``
+(``(I − 0.45) / 0.225``, range [−2, 2.44]) and every term then sees that image as upstream's
+does: L1 clamped to [0, 1] (binding from 0.225, i.e. 57 grey levels, on), SSIM with the same
+C1, C2 (so relatively ~20× smaller stabilizers and a luminance term on means of either sign),
+smoothness edge weights ``exp(−|∇I| / 0.225)``, the auto-mask and the zero padding of the warp
+(0 is grey level 115 there). docs/upstream.md lists every difference from the official loss.
 
 Degenerate terms: upstream returned 0 for a term with fewer than 10,000 valid pixels — an
 absolute count that silently drops whole terms at 128×160. Here every term is the masked mean
@@ -37,20 +48,42 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from thermodepth.geometry import check_shape, depth_consistency_warp, pose_vec2mat
-from thermodepth.params import LossParams
+from thermodepth.params import ImageNormalization, LossParams
 
 # SSIM stabilizers for images in [0, 1] (Wang et al. 2004; Monodepth2: (0.01·L)², (0.03·L)², L=1).
 SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
 # Mean normalization of disparity before smoothness (Monodepth2 / SC-SfMLearner epsilon).
 DISP_NORM_EPS = 1e-7
+# The official code's loss-image Normalize (train.py transform4loss), an ImageNet-style grey
+# mean and std applied to the mapped image in [0, 1].
+UPSTREAM_LOSS_IMAGE_MEAN = 0.45
+UPSTREAM_LOSS_IMAGE_STD = 0.225
+
+
+def loss_image(img: Tensor, normalization: ImageNormalization) -> Tensor:
+    """The image every loss term sees, from a mapped image in [0, 1] (``uint8 / 255``).
+
+    Args:
+        img: ``[B, C, H, W]`` mapped image in [0, 1].
+        normalization: ``"unit"`` (as given) | ``"upstream"`` (``(img − 0.45) / 0.225``).
+
+    Returns:
+        ``[B, C, H, W]``.
+    """
+    if normalization == "unit":
+        return img
+    if normalization == "upstream":
+        return (img - UPSTREAM_LOSS_IMAGE_MEAN) / UPSTREAM_LOSS_IMAGE_STD
+    raise ValueError(f"normalization: expected 'unit' or 'upstream', got {normalization!r}")
 
 
 def ssim(x: Tensor, y: Tensor) -> Tensor:
     """SSIM index map on 3×3 windows with reflection padding (Monodepth2's ``SSIM``).
 
     Args:
-        x, y: ``[B, C, H, W]`` images in [0, 1].
+        x, y: ``[B, C, H, W]`` images (the constants are for [0, 1]; upstream applies them
+            unchanged to its normalized images).
 
     Returns:
         ``[B, C, H, W]`` SSIM (1 where the windows are identical).
@@ -68,21 +101,25 @@ def ssim(x: Tensor, y: Tensor) -> Tensor:
     return num / den
 
 
-def photometric_error(tgt_img: Tensor, synth_img: Tensor, params: LossParams) -> Tensor:
+def photometric_error(
+    tgt_img: Tensor, synth_img: Tensor, params: LossParams, with_ssim: bool | None = None
+) -> Tensor:
     """L_pe of Eq. (4) per pixel, averaged over channels.
 
     Args:
-        tgt_img: ``[B, C, H, W]`` mapped target image in [0, 1].
-        synth_img: ``[B, C, H, W]`` synthesized (or unwarped reference) image.
+        tgt_img: ``[B, C, H, W]`` target loss image (:func:`loss_image`).
+        synth_img: ``[B, C, H, W]`` synthesized (or unwarped reference) image, same units.
         params: uses ``ssim_weight`` (γ) and ``with_ssim``.
+        with_ssim: overrides ``params.with_ssim`` when given.
 
     Returns:
         ``[B, 1, H, W]``.
     """
     check_shape("tgt_img", tgt_img, (None, None, None, None))
     check_shape("synth_img", synth_img, tuple(tgt_img.shape))
-    l1 = (tgt_img - synth_img).abs().clamp(0.0, 1.0)  # upstream clamps; inputs are in [0, 1]
-    if not params.with_ssim:
+    # Upstream clamps to [0, 1]: a no-op for unit images, binding for its normalized ones.
+    l1 = (tgt_img - synth_img).abs().clamp(0.0, 1.0)
+    if not (params.with_ssim if with_ssim is None else with_ssim):
         return l1.mean(dim=1, keepdim=True)
     dssim = ((1.0 - ssim(tgt_img, synth_img)) / 2.0).clamp(0.0, 1.0)
     err = params.ssim_weight * dssim + (1.0 - params.ssim_weight) * l1
@@ -117,19 +154,20 @@ def static_mask(pe_warped: Tensor, pe_unwarped: Tensor) -> Tensor:
     return (pe_warped < pe_unwarped).to(pe_warped.dtype).detach()
 
 
-def smoothness_loss(disp: Tensor, img: Tensor) -> Tensor:
-    """L_sm of Eq. (5) on mean-normalized disparity, edge weights ``exp(−|∇I|)``.
+def smoothness_loss(values: Tensor, img: Tensor) -> Tensor:
+    """L_sm of Eq. (5) on a mean-normalized map, edge weights ``exp(−|∇I|)``.
 
     Args:
-        disp: ``[B, 1, H, W]`` disparity.
-        img: ``[B, C, H, W]`` mapped image in [0, 1] (gradients averaged over channels).
+        values: ``[B, 1, H, W]`` the map to smooth: disparity (paper, Eq. 5) or depth (the
+            official code's ``compute_smooth_loss``), normalized here by its per-image mean.
+        img: ``[B, C, H, W]`` loss image (:func:`loss_image`; gradients averaged over channels).
 
     Returns:
         scalar.
     """
-    check_shape("disp", disp, (None, 1, None, None))
-    check_shape("img", img, (disp.shape[0], None, disp.shape[2], disp.shape[3]))
-    disp = disp / (disp.mean(dim=(2, 3), keepdim=True) + DISP_NORM_EPS)
+    check_shape("values", values, (None, 1, None, None))
+    check_shape("img", img, (values.shape[0], None, values.shape[2], values.shape[3]))
+    disp = values / (values.mean(dim=(2, 3), keepdim=True) + DISP_NORM_EPS)
     grad_disp_x = (disp[..., :, :-1] - disp[..., :, 1:]).abs()
     grad_disp_y = (disp[..., :-1, :] - disp[..., 1:, :]).abs()
     grad_img_x = (img[..., :, :-1] - img[..., :, 1:]).abs().mean(dim=1, keepdim=True)
@@ -169,7 +207,7 @@ def pair_losses(
     """L_rec (Eq. 9) and L_gc (Eq. 7) synthesizing ``tgt`` from ``ref``.
 
     Args:
-        tgt_img, ref_img: ``[B, C, H, W]`` mapped images in [0, 1].
+        tgt_img, ref_img: ``[B, C, H, W]`` loss images (already through :func:`loss_image`).
         tgt_depth, ref_depth: ``[B, 1, H, W]`` depth at the images' resolution.
         ref_T_tgt: ``[B, 6]`` pose vector.
         K: ``[B, 3, 3]`` intrinsics at the images' resolution.
@@ -177,7 +215,13 @@ def pair_losses(
     """
     check_shape("ref_T_tgt", ref_T_tgt, (tgt_img.shape[0], 6))
     warp = depth_consistency_warp(
-        ref_img, tgt_depth, ref_depth, pose_vec2mat(ref_T_tgt), K, params.padding_mode
+        ref_img,
+        tgt_depth,
+        ref_depth,
+        pose_vec2mat(ref_T_tgt),
+        K,
+        params.padding_mode,
+        params.out_of_view,
     )
     assert warp.ref_depth_warped is not None  # ref_depth was given
     g_diff = geometry_inconsistency(warp.tgt_depth_in_ref, warp.ref_depth_warped)
@@ -185,7 +229,11 @@ def pair_losses(
     valid = warp.valid  # V_p
     mask = valid
     if params.with_auto_mask:
-        mask = valid * static_mask(pe, photometric_error(tgt_img, ref_img, params))
+        # The unwarped side of M_sp: the same L_pe as the warped side (as_pe), or always with
+        # SSIM (upstream's code; differs only when with_ssim is false).
+        unwarped_ssim = True if params.static_mask_ssim == "always" else None
+        pe_unwarped = photometric_error(tgt_img, ref_img, params, with_ssim=unwarped_ssim)
+        mask = valid * static_mask(pe, pe_unwarped)
     if params.with_mask:
         pe = pe * (1.0 - g_diff)  # M_gp = 1 − G_diff; not detached, as upstream
     # Paper Eq. (7), (9): divide by |V_p|. Upstream code divides both by |V_p ∩ M_sp| and also
@@ -209,7 +257,7 @@ class LossTerms:
         total: scalar, Eq. (3) — the value to backpropagate.
         photometric: scalar, L_rec summed over pairs and scales.
         geometric: scalar, L_gc summed over pairs and scales.
-        smoothness: scalar, L_sm of the target.
+        smoothness: scalar, L_sm (of the target, or summed over the group: ``loss.smoothness``).
         valid_pixels: pixels in the masked means, summed over all pair terms.
         valid_fraction: ``valid_pixels / (num_terms · B · H · W)``.
         degenerate_terms: pair terms whose valid pixels fell below ``loss.min_valid_fraction``.
@@ -261,7 +309,7 @@ def compute_losses(
 
     Args:
         tgt_img: ``[B, C, H, W]`` mapped *loss* image of the target in [0, 1] (not the network
-            input; mapped uint8 / 255).
+            input; mapped uint8 / 255); ``loss.image_normalization`` is applied here.
         ref_imgs: per reference ``[B, C, H, W]``, same form.
         tgt_depths: per decoder scale ``[B, 1, H/2^s, W/2^s]`` depth (1 / disparity); at least
             ``loss.num_scales`` entries, scale 0 at full resolution.
@@ -306,6 +354,8 @@ def compute_losses(
             check_shape(f"{name}[{s}]", depths[s], (b, 1, None, None))
     check_shape("K", K, (b, 3, 3))
 
+    tgt_img = loss_image(tgt_img, params.image_normalization)
+    ref_imgs = [loss_image(r, params.image_normalization) for r in ref_imgs]
     tgt_scaled = _upsample_depths(tgt_depths, params.num_scales, (h, w))
     terms: list[PairTerms] = []
     for ref_img, ref_depth, pose, pose_inv in zip(
@@ -318,7 +368,13 @@ def compute_losses(
 
     photometric = torch.stack([t.reconstruction for t in terms]).sum()
     geometric = torch.stack([t.geometric for t in terms]).sum()
-    smoothness = smoothness_loss(1.0 / tgt_depths[0], tgt_img)
+    if params.smoothness == "target_disparity":  # paper Eq. (5)
+        smoothness = smoothness_loss(1.0 / tgt_depths[0], tgt_img)
+    else:  # "all_depth": the official compute_smooth_loss, depth of every frame, summed
+        frames = zip(
+            [tgt_depths[0], *(d[0] for d in ref_depths)], [tgt_img, *ref_imgs], strict=True
+        )
+        smoothness = torch.stack([smoothness_loss(d, img) for d, img in frames]).sum()
     total = photometric + params.lambda_gc * geometric + params.lambda_sm * smoothness
     # One device sync for all counts.
     valid_pixels, degenerate = (

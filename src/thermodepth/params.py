@@ -138,9 +138,21 @@ class ModelParams:
         _positive(input_std=self.input_std)
 
 
+# Loss-side switches between the paper/our choice and the official code (docs/upstream.md).
+ImageNormalization = Literal["unit", "upstream"]  # loss image: mapped/255 | Normalize(.45, .225)
+OutOfView = Literal["blend", "zero"]  # warp samples of invalid points (geometry module doc)
+SmoothnessTarget = Literal["target_disparity", "all_depth"]  # Eq. (5) | official code
+StaticMaskSsim = Literal["as_pe", "always"]  # M_sp's unwarped error: as L_pe | always SSIM
+
+
 @dataclass(frozen=True)
 class LossParams:
-    """Self-supervised losses, Eq. (3)–(9) (module ``thermodepth.losses``)."""
+    """Self-supervised losses, Eq. (3)–(9) (module ``thermodepth.losses``).
+
+    ``image_normalization``, ``out_of_view``, ``smoothness``, ``static_mask_ssim`` and
+    ``mean_over`` select between the paper's (our) version of a term and the official
+    ThermalMonoDepth code's.
+    """
 
     ssim_weight: float
     lambda_gc: float
@@ -151,6 +163,10 @@ class LossParams:
     num_scales: int
     padding_mode: Literal["zeros", "border"]
     mean_over: Literal["valid_points", "masked_points"]
+    image_normalization: ImageNormalization
+    out_of_view: OutOfView
+    smoothness: SmoothnessTarget
+    static_mask_ssim: StaticMaskSsim
     min_valid_fraction: float
     silog_lambda: float
 
@@ -167,6 +183,9 @@ class LossParams:
             raise ValueError(f"min_valid_fraction must be in [0, 1), got {self.min_valid_fraction}")
         if not 0.0 <= self.silog_lambda <= 1.0:
             raise ValueError(f"silog_lambda must be in [0, 1], got {self.silog_lambda}")
+        if self.out_of_view == "zero" and self.padding_mode != "zeros":
+            # upstream zeroes out-of-view samples only with zeros padding; border would be moot
+            raise ValueError("out_of_view: zero needs padding_mode: zeros")
 
 
 @dataclass(frozen=True)
