@@ -167,14 +167,12 @@ def smoothness_loss(values: Tensor, img: Tensor) -> Tensor:
     """
     check_shape("values", values, (None, 1, None, None))
     check_shape("img", img, (values.shape[0], None, values.shape[2], values.shape[3]))
-    disp = values / (values.mean(dim=(2, 3), keepdim=True) + DISP_NORM_EPS)
-    grad_disp_x = (disp[..., :, :-1] - disp[..., :, 1:]).abs()
-    grad_disp_y = (disp[..., :-1, :] - disp[..., 1:, :]).abs()
+    norm = values / (values.mean(dim=(2, 3), keepdim=True) + DISP_NORM_EPS)
+    grad_x = (norm[..., :, :-1] - norm[..., :, 1:]).abs()
+    grad_y = (norm[..., :-1, :] - norm[..., 1:, :]).abs()
     grad_img_x = (img[..., :, :-1] - img[..., :, 1:]).abs().mean(dim=1, keepdim=True)
     grad_img_y = (img[..., :-1, :] - img[..., 1:, :]).abs().mean(dim=1, keepdim=True)
-    return (grad_disp_x * torch.exp(-grad_img_x)).mean() + (
-        grad_disp_y * torch.exp(-grad_img_y)
-    ).mean()
+    return (grad_x * torch.exp(-grad_img_x)).mean() + (grad_y * torch.exp(-grad_img_y)).mean()
 
 
 @dataclass(frozen=True)
