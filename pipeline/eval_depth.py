@@ -5,8 +5,9 @@
 
 Loads ``<checkpoint_dir>/<eval.checkpoint>.pt``, predicts depth for every frame of the test
 groups (``test_indoor_lit.txt``, ``test_indoor_dark.txt`` / ``test_outdoor_night.txt``), and
-writes per-group Eigen metrics (median-scaled, capped at ``eval.max_depth[scene]``) with a
-constant-depth baseline (see ``thermodepth.evaluation.evaluate_depth``).
+writes per-group Eigen metrics (median-scaled, capped at ``eval.max_depth[scene]``) with two
+image-free baselines on the same images: constant depth and the layout prior (per-row median of
+the GT of ``train_<scene>.txt``'s sequences; see ``thermodepth.evaluation.evaluate_depth``).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from thermodepth.evaluation import OURS, evaluate_depth
+from thermodepth.evaluation import CONSTANT, LAYOUT, OURS, evaluate_depth
 from thermodepth.params import SCENE_TYPES, load_params
 from thermodepth.stage import run_stage
 
@@ -38,7 +39,8 @@ def main() -> None:
             print(
                 f"{group}: {res['n_images']} images  abs_rel {m['abs_rel']:.3f}  "
                 f"rmse {m['rmse']:.3f}  a1 {m['a1']:.3f}  ratio {m['ratio_median']:.3f}"
-                f"±{m['ratio_std']:.3f}"
+                f"±{m['ratio_std']:.3f}  (abs_rel layout prior {res[LAYOUT]['abs_rel']:.3f}, "
+                f"constant {res[CONSTANT]['abs_rel']:.3f})"
             )
         else:
             print(f"{group}: no test images")

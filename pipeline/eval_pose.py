@@ -5,7 +5,8 @@
 
 Loads ``<checkpoint_dir>/<eval.pose_checkpoint>.pt``, evaluates ``eval.pose_snippet``-frame
 snippets (SfMLearner) over each of the paper's Table II sequences present in
-``test_<scene>.txt``, and integrates/aligns the full trajectories (see
+``test_<scene>.txt``, with a static camera and a constant-velocity model (the mean step of
+``train_<scene>.txt``'s GT) on the same snippets, and integrates/aligns the full trajectories (see
 ``thermodepth.evaluation.evaluate_pose``).
 """
 
@@ -35,9 +36,12 @@ def main() -> None:
     for name, s in out["sequences"].items():
         print(
             f"{name}: {s['n_snippets']} snippets  ATE {s['ate_mean']:.4f}±{s['ate_std']:.4f}  "
-            f"RE {s['re_mean']:.4f}±{s['re_std']:.4f}  traj RMSE sim3 "
+            f"RE {s['re_mean']:.4f}±{s['re_std']:.4f}  negative scale "
+            f"{100 * s['negative_scale_fraction']:.0f}%  traj RMSE sim3 "
             f"{s['trajectory_rmse_sim3']:.3f} m"
         )
+        for base, b in s["baselines"].items():
+            print(f"    {base}: ATE {b['ate_mean']:.4f}  RE {b['re_mean']:.4f}")
 
 
 if __name__ == "__main__":

@@ -13,10 +13,15 @@ from thermodepth.metrics import (
     NoValidPixelsError,
     align_trajectory,
     depth_errors,
+    fit_snippet,
+    layout_prior,
     mean_depth_errors,
+    mean_rigid_motion,
     pose_errors,
+    project_to_rotation,
     resize_depth,
     rotation_angle,
+    snippet_summary,
     umeyama_alignment,
 )
 
@@ -270,3 +275,128 @@ def test_align_trajectory_scale_and_sim3() -> None:
     assert rmse_scale > 0.1  # a rotated trajectory cannot be fixed by a scale alone
     with pytest.raises(ValueError, match="method"):
         align_trajectory(gt, moved, "affine")
+
+
+# --- negative ATE scale -----------------------------------------------------------------------
+
+
+def _snippet(translations: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    return np.stack(
+        [_pose(_rot((0, 1, 0), a), tuple(t)) for t, a in zip(translations, angles, strict=True)]
+    )
+
+
+def test_fit_snippet_reversed_translation_has_negative_scale() -> None:
+    t = np.array([[0.0, 0, 0], [0.1, 0, 0.2], [0.2, 0, 0.4], [0.3, 0, 0.6]])
+    angles = np.array([0.0, 0.01, 0.02, 0.03])
+    gt = _snippet(t, angles)
+    reversed_ = _snippet(-0.5 * t, -angles)
+    fit = fit_snippet(gt, reversed_)
+    assert fit.scale == pytest.approx(-2.0)
+    assert fit.ate == pytest.approx(0.0, abs=1e-12)  # the flip makes it "perfect" ...
+    assert fit.ate_nonneg == pytest.approx(np.linalg.norm(t) / 4)  # ... not with s >= 0
+    assert fit.re == pytest.approx(2 * angles.sum() / 4)  # rotation errors double
+    assert pose_errors(gt, reversed_) == (fit.ate, fit.re)
+    same = fit_snippet(gt, _snippet(3.0 * t, angles))
+    assert same.scale == pytest.approx(1 / 3) and same.ate_nonneg == same.ate
+
+
+def test_snippet_summary_counts_negative_scales() -> None:
+    t = np.array([[0.0, 0, 0], [0.0, 0, 1.0], [0.0, 0, 2.0]])
+    zero = np.zeros(3)
+    gt = _snippet(t, zero)
+    pairs = [(gt, _snippet(t, zero)), (gt, _snippet(-t, zero)), (gt, _snippet(0 * t, zero))]
+    out = snippet_summary(pairs)
+    assert out["n_snippets"] == 3
+    assert out["negative_scale_fraction"] == pytest.approx(1 / 3)  # scale 0 is not negative
+    assert out["ate_mean"] == pytest.approx((0 + 0 + math.sqrt(5) / 3) / 3)
+    assert out["ate_nonneg_mean"] == pytest.approx(2 * math.sqrt(5) / 3 / 3)
+    assert out["ate_std"] == pytest.approx(np.std([0, 0, math.sqrt(5) / 3]))
+    assert snippet_summary([])["n_snippets"] == 0
+
+
+# --- baselines --------------------------------------------------------------------------------
+
+
+def test_mean_rigid_motion_is_the_chordal_mean() -> None:
+    axis = (0.3, 1.0, -0.2)
+    steps = np.tile(np.eye(4), (2, 1, 1))
+    steps[0, :3, :3], steps[1, :3, :3] = _rot(axis, 0.10), _rot(axis, 0.04)
+    steps[0, :3, 3], steps[1, :3, 3] = [1.0, 0.0, 2.0], [0.0, -1.0, 0.0]
+    mean = mean_rigid_motion(steps)
+    # about one axis the chordal mean is the rotation by the mean angle
+    np.testing.assert_allclose(mean[:3, :3], _rot(axis, 0.07), atol=1e-12)
+    np.testing.assert_allclose(mean[:3, 3], [0.5, -0.5, 1.0])
+    np.testing.assert_allclose(mean[3], [0, 0, 0, 1])
+    # it minimizes sum ‖R − R_i‖_F² among rotations: no nearby rotation does better
+    cost = lambda r: sum(np.sum((r - s[:3, :3]) ** 2) for s in steps)  # noqa: E731
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        other = _rot(tuple(rng.normal(size=3)), 0.01) @ mean[:3, :3]
+        assert cost(other) > cost(mean[:3, :3])
+    same = mean_rigid_motion(np.stack([steps[0], steps[0], steps[0]])[:, :3])
+    np.testing.assert_allclose(same, steps[0], atol=1e-12)
+    with pytest.raises(ValueError):
+        mean_rigid_motion(np.zeros((0, 4, 4)))
+
+
+def test_project_to_rotation_returns_a_proper_rotation() -> None:
+    reflection = np.diag([1.0, 1.0, -1.0])
+    rot = project_to_rotation(reflection + 1e-3)
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(rot) == pytest.approx(1.0)
+
+
+class _Frames:
+    def __init__(self, depths: np.ndarray) -> None:
+        self.depths = depths
+
+    def __len__(self) -> int:
+        return len(self.depths)
+
+    def read_depth(self, i: int) -> np.ndarray:
+        return self.depths[i]
+
+
+def test_layout_prior_equals_numpy_median_per_row() -> None:
+    rng = np.random.default_rng(3)
+    h, w = 9, 7
+    # ties (values rounded to 0.5 m), 0 = no measurement, values beyond the cap, an empty row
+    seqs = [_Frames(np.round(rng.uniform(0.0, 12.0, size=(n, h, w)) * 2) / 2) for n in (3, 4)]
+    seqs[0].depths[:, 4] = 0.0
+    seqs[1].depths[:, 4] = 11.0  # row 4: nothing valid anywhere
+    seqs[1].depths[:, 0, :3] = 9.999  # just inside the cap
+    stack = np.concatenate([s.depths for s in seqs])
+    prior = layout_prior(seqs, 1e-3, 10.0)
+    assert prior.shape == (h, w) and (prior == prior[:, :1]).all()
+    expected = []
+    for r in range(h):
+        values = stack[:, r][(stack[:, r] > 1e-3) & (stack[:, r] < 10.0)]
+        expected.append(np.median(values) if values.size else np.nan)
+    expected = np.array(expected)
+    assert np.isnan(expected[4])
+    np.testing.assert_allclose(
+        prior[[0, 1, 2, 3, 5, 6, 7, 8], 0], expected[[0, 1, 2, 3, 5, 6, 7, 8]]
+    )
+    assert prior[4, 0] == pytest.approx((expected[3] + expected[5]) / 2)  # interpolated
+
+
+def test_layout_prior_hand_computed_and_errors() -> None:
+    # row 0: [1, 2, 3, 100 (beyond cap)] -> 2; row 1: [4, 6, 0 (none), 8] -> 6
+    seq = _Frames(np.array([[[1.0, 2.0], [4.0, 6.0]], [[3.0, 100.0], [0.0, 8.0]]]))
+    np.testing.assert_allclose(layout_prior([seq], 1e-3, 10.0), [[2.0, 2.0], [6.0, 6.0]])
+    # even count: the mean of the two middle values, as np.median
+    np.testing.assert_allclose(layout_prior([seq], 1e-3, 200.0)[0], [2.5, 2.5])
+    with pytest.raises(NoValidPixelsError):
+        layout_prior([_Frames(np.zeros((2, 3, 3)))], 1e-3, 10.0)
+    with pytest.raises(ValueError, match="one size"):
+        layout_prior([_Frames(np.ones((1, 2, 2))), _Frames(np.ones((1, 3, 2)))], 1e-3, 10.0)
+    with pytest.raises(ValueError, match="no GT depth frames"):
+        layout_prior([_Frames(np.zeros((0, 2, 2)))], 1e-3, 10.0)
+
+
+def test_sim3_alignment_of_a_static_prediction() -> None:
+    gt = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
+    aligned, rmse = align_trajectory(gt, np.zeros((3, 3)), "sim3")
+    np.testing.assert_allclose(aligned, np.tile([1.0, 0, 0], (3, 1)))
+    assert rmse == pytest.approx(math.sqrt(2 / 3))

@@ -3,13 +3,21 @@
 * :func:`evaluate_depth` — Table I: for each test group of a scene type (``indoor_lit``,
   ``indoor_dark``, ``outdoor_night``; :data:`thermodepth.data.splits.TEST_GROUPS`) predict depth
   from the raw frames, compute :func:`thermodepth.metrics.depth_errors` per image (median
-  scaling, caps 10 m / 80 m), average over images; plus the same for a constant-depth
-  prediction (after median scaling it predicts the image's median GT depth everywhere: the floor
-  any learned model must beat), and the Fig.-7-style qualitative figure.
+  scaling, caps 10 m / 80 m), average over images; plus the same for two image-free baselines
+  scored on the same images through the same function: a constant depth (after median scaling
+  it predicts the image's median GT depth everywhere) and the layout prior (the per-row median
+  of the *training* split's GT depth, :func:`thermodepth.metrics.layout_prior` — an image-free
+  per-row median beat our first trained models, so beating the constant alone proves little);
+  and the Fig.-7-style qualitative figure.
 * :func:`evaluate_pose` — Table II: 5-frame snippets (stride 1, SfMLearner) over each of the
-  paper's pose sequences, ATE/RE mean ± std; the full trajectory integrated from consecutive
-  relative poses and aligned to GT by scale and by Umeyama Sim(3), plotted.
-* :func:`write_report` — ``docs/results.md`` from the metrics files, in the paper's layout.
+  paper's pose sequences, ATE/RE mean ± std and the share of snippets whose least-squares ATE
+  scale is negative (their ATE was bought by flipping the prediction); the same for a static
+  camera and a constant-velocity model (the training split's mean step,
+  :func:`thermodepth.predict.pose_baseline_steps`) on the same snippets; the full trajectory
+  integrated from consecutive relative poses and aligned to GT by scale and by Umeyama Sim(3),
+  plotted.
+* :func:`write_report` — ``docs/results.md`` from the metrics files, in the paper's layout, with
+  the baselines beside ours and a one-line verdict per group / sequence.
 """
 
 from __future__ import annotations
@@ -25,9 +33,9 @@ from tqdm import tqdm
 
 from thermodepth import tracking
 from thermodepth.checkpoint import checkpoint_path, load_checkpoint, load_model
-from thermodepth.config import to_dict
+from thermodepth.config import flatten, to_dict
 from thermodepth.data.layout import read_split
-from thermodepth.data.processed import ProcessedSequence, load_sequence
+from thermodepth.data.processed import ProcessedSequence, load_sequence, load_split
 from thermodepth.data.splits import TEST_GROUPS
 from thermodepth.fileio import write_json, write_text
 from thermodepth.mapping import apply_method
@@ -36,18 +44,23 @@ from thermodepth.metrics import (
     NoValidPixelsError,
     align_trajectory,
     depth_errors,
+    layout_prior,
     mean_depth_errors,
-    pose_errors,
     resize_depth,
+    rotation_angle,
+    snippet_summary,
 )
 from thermodepth.params import Params
 from thermodepth.predict import (
+    POSE_BASELINES,
     chain_relative_poses,
     consecutive_relative_poses,
+    constant_relative_poses,
+    pose_baseline_steps,
     poses_relative_to_first,
     predict_depth,
     resolve_device,
-    snippet_windows,
+    snippet_pairs,
 )
 from thermodepth.viz import (
     QualitativeRow,
@@ -75,6 +88,15 @@ GROUP_LABELS: dict[str, str] = {
 }
 OURS = "ours"
 CONSTANT = "constant_depth"
+LAYOUT = "layout_prior"
+DEPTH_BASELINES: tuple[str, ...] = (LAYOUT, CONSTANT)
+"""Image-free depth baselines of each group (``groups.<group>.<name>``), in report order."""
+BASELINE_LABELS: dict[str, str] = {
+    LAYOUT: "Layout prior (train GT row median, median-scaled)",
+    CONSTANT: "Constant depth (median-scaled)",
+    "static": "Static camera (identity)",
+    "constant_velocity": "Constant velocity (train mean step)",
+}
 
 # The paper's own results ("Ours" rows of Tables I and II; real ViViD, 200 epochs), printed
 # beside ours for reference. Not comparable on the synthetic source; same protocol otherwise.
@@ -168,14 +190,17 @@ def _evaluate_group(
     model_params: Params,
     scene: str,
     group: str,
+    prior: np.ndarray,
 ) -> tuple[dict[str, Any], list[QualitativeRow]]:
-    """Per-image errors of one Table I group → averaged results and the figure rows."""
+    """Per-image errors of one Table I group → averaged results and the figure rows.
+
+    ``prior``: the layout prior ``[H, W]`` (:func:`thermodepth.metrics.layout_prior`)."""
     cap, lo = params.eval.max_depth[scene], params.eval.min_depth
     total = sum(len(s) for s in sequences)
     k = min(params.eval.num_figure_frames, total)
     chosen = set(np.linspace(0, total - 1, k).round().astype(int).tolist()) if total else set()
     ours: list[dict[str, float]] = []
-    constant: list[dict[str, float]] = []
+    baselines: dict[str, list[dict[str, float]]] = {name: [] for name in DEPTH_BASELINES}
     rows: list[QualitativeRow] = []
     skipped = 0
     position = 0
@@ -188,12 +213,14 @@ def _evaluate_group(
                 gt = seq.read_depth(i)
                 try:
                     err = depth_errors(gt, pred, lo, cap)
-                    base = depth_errors(gt, np.ones_like(gt), lo, cap)
+                    constant = depth_errors(gt, np.ones_like(gt), lo, cap)
+                    layout = depth_errors(gt, prior, lo, cap)
                 except NoValidPixelsError:
                     skipped += 1  # no GT in range: upstream would average a NaN in
                 else:
                     ours.append(err)
-                    constant.append(base)
+                    baselines[CONSTANT].append(constant)
+                    baselines[LAYOUT].append(layout)
                     if position in chosen:
                         scaled = np.clip(resize_depth(pred, *gt.shape) * err["ratio"], lo, cap)
                         label = f"{seq.name} #{seq.stems[i]}"
@@ -210,7 +237,8 @@ def _evaluate_group(
     }
     if ours:
         result[OURS] = mean_depth_errors(ours)
-        result[CONSTANT] = mean_depth_errors(constant)
+        for name, errors in baselines.items():
+            result[name] = mean_depth_errors(errors)
     return result, rows
 
 
@@ -227,9 +255,13 @@ def evaluate_depth(
     Returns the metrics dict written to ``metrics_path``::
 
         {"scene", "checkpoint", "epoch", "method": {...}, "min_depth", "max_depth",
+         "layout_prior": {"train_sequences": [...], "n_train_frames"},
          "groups": {"<group>": {"label", "sequences", "n_images", "n_skipped",
                                 "ours": {abs_rel, ..., a3, ratio_median, ratio_std, n_images},
-                                "constant_depth": {...}}}}
+                                "constant_depth": {...}, "layout_prior": {...}}}}
+
+    The layout prior is computed from the GT of ``<processed_root>/train_<scene>.txt``'s
+    sequences (valid range: the same caps), at the GT resolution.
     """
     root = Path(processed_root)
     groups = depth_groups(scene)
@@ -237,6 +269,8 @@ def evaluate_depth(
         raise ValueError(f"eval_depth: no Table I test groups for scene type {scene!r}")
     device = resolve_device(params.eval.device)
     model, model_params, epoch = _load(checkpoint_dir, params.eval.checkpoint, device)
+    train_seqs = load_split(root, "train", scene)
+    prior = layout_prior(train_seqs, params.eval.min_depth, params.eval.max_depth[scene])
     out: dict[str, Any] = {
         "scene": scene,
         "checkpoint": params.eval.checkpoint,
@@ -244,12 +278,16 @@ def evaluate_depth(
         "method": method_info(model_params),
         "min_depth": params.eval.min_depth,
         "max_depth": params.eval.max_depth[scene],
+        "layout_prior": {
+            "train_sequences": [s.name for s in train_seqs],
+            "n_train_frames": sum(len(s) for s in train_seqs),
+        },
         "groups": {},
     }
     figure_rows: list[QualitativeRow] = []
     for group in groups:
         sequences = _group_sequences(root, group)
-        result, rows = _evaluate_group(model, sequences, params, model_params, scene, group)
+        result, rows = _evaluate_group(model, sequences, params, model_params, scene, group, prior)
         out["groups"][group] = result
         figure_rows.extend(rows)
     if not any(g["n_images"] for g in out["groups"].values()):
@@ -268,23 +306,37 @@ def evaluate_depth(
         if OURS in res
         for k, v in res[OURS].items()
     }
+    flat.update(
+        {
+            f"test.{group}.{name}.{k}": float(v)
+            for group, res in out["groups"].items()
+            for name in DEPTH_BASELINES
+            if name in res
+            for k, v in res[name].items()
+        }
+    )
     _log(scene, "eval_depth", params, out, flat, files)
     return out
 
 
 def _sequence_pose(
-    model: Any, seq: ProcessedSequence, model_params: Params, snippet: int, batch_size: int
+    model: Any,
+    seq: ProcessedSequence,
+    model_params: Params,
+    snippet: int,
+    batch_size: int,
+    baseline_steps: dict[str, np.ndarray],
 ) -> tuple[dict[str, Any], TrajectoryPanel]:
-    """Snippet ATE/RE and full-trajectory errors of one sequence."""
+    """Snippet ATE/RE (ours and the baselines') and full-trajectory errors of one sequence."""
     raws = seq.thermal_stack()
     relative = consecutive_relative_poses(model, raws, model_params, batch_size, progress=True)
-    ates, res = [], []
-    for window in snippet_windows(len(seq), snippet):
-        gt = poses_relative_to_first(seq.poses[window.start : window.stop])
-        pred = chain_relative_poses(relative[window.start : window.stop - 1])[:, :3, :]
-        ate, re = pose_errors(gt, pred)
-        ates.append(ate)
-        res.append(re)
+    ours = snippet_summary(snippet_pairs(seq.poses, relative, snippet))
+    baselines = {
+        name: snippet_summary(
+            snippet_pairs(seq.poses, constant_relative_poses(step, len(seq)), snippet)
+        )
+        for name, step in baseline_steps.items()
+    }
     gt_xyz = poses_relative_to_first(seq.poses)[:, :, 3]
     pred_xyz = chain_relative_poses(relative)[:, :3, 3]
     aligned_scale, rmse_scale = align_trajectory(gt_xyz, pred_xyz, "scale")
@@ -292,12 +344,10 @@ def _sequence_pose(
     result = {
         "label": POSE_LABELS.get(seq.name, seq.name),
         "n_frames": len(seq),
-        "n_snippets": len(ates),
-        # np.std is the population std, as upstream's errors.std(0)
-        "ate_mean": float(np.mean(ates)),
-        "ate_std": float(np.std(ates)),
-        "re_mean": float(np.mean(res)),
-        "re_std": float(np.std(res)),
+        # n_snippets, ate/re mean and (population, as upstream's errors.std(0)) std,
+        # ate_nonneg_mean, negative_scale_fraction
+        **ours,
+        "baselines": baselines,
         "trajectory_rmse_scale": rmse_scale,
         "trajectory_rmse_sim3": rmse_sim3,
         "trajectory_length": float(np.sum(np.linalg.norm(np.diff(gt_xyz, axis=0), axis=1))),
@@ -319,9 +369,19 @@ def evaluate_pose(
     Returns the metrics dict written to ``metrics_path``::
 
         {"scene", "checkpoint", "epoch", "method", "snippet",
+         "constant_velocity_step": {"matrix", "translation_norm", "rotation_angle",
+                                    "train_sequences"},
          "sequences": {"<seq>": {"label", "n_frames", "n_snippets", "ate_mean", "ate_std",
-                                 "re_mean", "re_std", "trajectory_rmse_scale",
-                                 "trajectory_rmse_sim3", "trajectory_length"}}}
+                                 "re_mean", "re_std", "ate_nonneg_mean",
+                                 "negative_scale_fraction",
+                                 "baselines": {"static": {n_snippets, ate_mean, ..., re_mean,
+                                                          ...},
+                                               "constant_velocity": {...}},
+                                 "trajectory_rmse_scale", "trajectory_rmse_sim3",
+                                 "trajectory_length"}}}
+
+    The constant-velocity step is the mean consecutive-frame GT motion of
+    ``<processed_root>/train_<scene>.txt``'s sequences.
     """
     root = Path(processed_root)
     if scene not in POSE_SEQUENCES:
@@ -336,12 +396,21 @@ def evaluate_pose(
     snippet = params.eval.pose_snippet
     device = resolve_device(params.eval.device)
     model, model_params, epoch = _load(checkpoint_dir, params.eval.pose_checkpoint, device)
+    train_seqs = load_split(root, "train", scene)
+    steps = pose_baseline_steps([s.poses for s in train_seqs])
+    velocity = steps["constant_velocity"]
     out: dict[str, Any] = {
         "scene": scene,
         "checkpoint": params.eval.pose_checkpoint,
         "epoch": epoch,
         "method": method_info(model_params),
         "snippet": snippet,
+        "constant_velocity_step": {  # (i+1)_T_i, the convention of the network's output
+            "matrix": velocity.tolist(),
+            "translation_norm": float(np.linalg.norm(velocity[:3, 3])),
+            "rotation_angle": rotation_angle(velocity[:3, :3]),
+            "train_sequences": [s.name for s in train_seqs],
+        },
         "sequences": {},
     }
     panels = []
@@ -351,7 +420,9 @@ def evaluate_pose(
             raise ValueError(
                 f"{seq.path}: {len(seq)} frames, fewer than one {snippet}-frame snippet"
             )
-        result, panel = _sequence_pose(model, seq, model_params, snippet, params.eval.batch_size)
+        result, panel = _sequence_pose(
+            model, seq, model_params, snippet, params.eval.batch_size, steps
+        )
         out["sequences"][name] = result
         panels.append(panel)
     write_json(metrics_path, out)
@@ -360,7 +431,7 @@ def evaluate_pose(
     flat = {
         f"test.{name}.{k}": float(v)
         for name, res in out["sequences"].items()
-        for k, v in res.items()
+        for k, v in flatten(res).items()
         if k != "label"
     }
     _log(scene, "eval_pose", params, out, flat, [Path(metrics_path), figure])
@@ -400,10 +471,8 @@ def _depth_rows(data: dict[str, Any]) -> list[str]:
         if OURS not in res:
             lines.append(f"| {res['label']} | (no test images) |" + " - |" * 14)
             continue
-        for name, key, arch_, input_, sup_ in (
-            ("Constant depth (median-scaled)", CONSTANT, "-", "-", "-"),
-            (ours, OURS, arch, "Thermal", sup),
-        ):
+        methods = [(BASELINE_LABELS[b], b, "-", "-", "-") for b in DEPTH_BASELINES if b in res]
+        for name, key, arch_, input_, sup_ in (*methods, (ours, OURS, arch, "Thermal", sup)):
             m = res[key]
             cells = [_fmt(m[k]) for k in DEPTH_METRIC_KEYS]
             stats = [_fmt(m["ratio_median"]), _fmt(m["ratio_std"]), str(m["n_images"])]
@@ -415,42 +484,103 @@ def _depth_rows(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _yes(flag: bool) -> str:
+    return "yes" if flag else "**no**"
+
+
+def _depth_verdicts(data: dict[str, Any]) -> list[str]:
+    """One line per group: does ours beat the layout prior and the constant depth (AbsRel)?"""
+    lines = []
+    for res in _in_order(data["groups"], depth_groups(data["scene"])).values():
+        if OURS not in res:
+            continue
+        ours = res[OURS]["abs_rel"]
+        parts = []
+        for name, label in ((LAYOUT, "layout prior"), (CONSTANT, "constant depth")):
+            if name in res:
+                base = res[name]["abs_rel"]
+                parts.append(
+                    f"beats {label}: {_yes(ours < base)} (AbsRel {ours:.4f} vs {base:.4f}, "
+                    f"×{ours / base:.3f})"
+                )
+            else:
+                parts.append(f"{label}: not in the metrics file")
+        lines.append(f"- {res['label']}: " + "; ".join(parts))
+    return lines
+
+
 def _in_order(items: dict[str, Any], order: list[str] | tuple[str, ...]) -> dict[str, Any]:
     """``items`` in the paper's ``order`` (the JSON files are key-sorted), then any others."""
     keys = [k for k in order if k in items] + sorted(k for k in items if k not in order)
     return {k: items[k] for k in keys}
 
 
+def _pose_cells(s: dict[str, Any]) -> str:
+    return f"{s['ate_mean']:.4f}±{s['ate_std']:.4f} | {s['re_mean']:.4f}±{s['re_std']:.4f}"
+
+
 def _pose_table(data: dict[str, Any]) -> list[str]:
     seqs = _in_order(data["sequences"], POSE_SEQUENCES.get(data["scene"], ()))
     method = data["method"]
+    scene = data["scene"].capitalize()
     head = (
         "| Scene | Method | " + " | ".join(f"{s['label']} ATE | RE" for s in seqs.values()) + " |"
     )
     sep = "|---|---|" + "---|---|" * len(seqs)
-    cells = [
-        f"{s['ate_mean']:.4f}±{s['ate_std']:.4f} | {s['re_mean']:.4f}±{s['re_std']:.4f}"
-        for s in seqs.values()
-    ]
-    name = f"Ours ({method['mapping']}, {data['checkpoint']} ep {data['epoch']})"
-    row = f"| {data['scene'].capitalize()} | {name} | " + " | ".join(cells) + " |"
     paper = [
         "{:.4f}±{:.4f} | {:.4f}±{:.4f}".format(*PAPER_POSE[k]) if k in PAPER_POSE else "- | -"
         for k in seqs
     ]
-    paper_row = f"| {data['scene'].capitalize()} | {PAPER_LABEL} | " + " | ".join(paper) + " |"
+    rows = [f"| {scene} | {PAPER_LABEL} | " + " | ".join(paper) + " |"]
+    for base in POSE_BASELINES:
+        if all(base in s.get("baselines", {}) for s in seqs.values()):
+            cells = [_pose_cells(s["baselines"][base]) for s in seqs.values()]
+            rows.append(f"| {scene} | {BASELINE_LABELS[base]} | " + " | ".join(cells) + " |")
+    name = f"Ours ({method['mapping']}, {data['checkpoint']} ep {data['epoch']})"
+    rows.append(f"| {scene} | {name} | " + " | ".join(_pose_cells(s) for s in seqs.values()) + " |")
     traj = [
         "",
-        "| Sequence | frames | snippets | path length (m) | RMSE scale-aligned (m) "
-        "| RMSE Sim(3)-aligned (m) |",
-        "|---|---|---|---|---|---|",
+        "| Sequence | frames | snippets | negative ATE scale (ours) | path length (m) "
+        "| RMSE scale-aligned (m) | RMSE Sim(3)-aligned (m) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for seq_name, s in seqs.items():
+        negative = s.get("negative_scale_fraction")
+        negative_cell = f"{100 * negative:.0f}%" if negative is not None else "-"
         traj.append(
-            f"| {seq_name} | {s['n_frames']} | {s['n_snippets']} | {s['trajectory_length']:.3f} "
+            f"| {seq_name} | {s['n_frames']} | {s['n_snippets']} | {negative_cell} "
+            f"| {s['trajectory_length']:.3f} "
             f"| {s['trajectory_rmse_scale']:.4f} | {s['trajectory_rmse_sim3']:.4f} |"
         )
-    return [head, sep, paper_row, row, *traj]
+    return [head, sep, *rows, *traj, "", *_pose_verdicts(seqs)]
+
+
+def _pose_verdicts(seqs: dict[str, Any]) -> list[str]:
+    """One line per sequence: ours against the static camera (ATE and RE) and constant velocity
+    (ATE, the issue's bar; RE shown)."""
+    lines = []
+    for s in seqs.values():
+        base = s.get("baselines", {})
+        parts = []
+        for name, label, need_re in (
+            ("static", "static", True),
+            ("constant_velocity", "constant velocity", False),
+        ):
+            if name not in base:
+                parts.append(f"{label}: not in the metrics file")
+                continue
+            b = base[name]
+            wins = s["ate_mean"] < b["ate_mean"] and (not need_re or s["re_mean"] < b["re_mean"])
+            rule = "ATE and RE" if need_re else "ATE"
+            parts.append(
+                f"beats {label} ({rule}): {_yes(wins)} (ATE {s['ate_mean']:.4f} vs "
+                f"{b['ate_mean']:.4f}, RE {s['re_mean']:.4f} vs {b['re_mean']:.4f})"
+            )
+        negative = s.get("negative_scale_fraction", 0.0)
+        if negative > 0:  # its ATE there was bought by flipping the prediction
+            parts.append(f"negative ATE scale in {100 * negative:.0f}% of the snippets")
+        lines.append(f"- {s['label']}: " + "; ".join(parts))
+    return lines
 
 
 def _read_metrics(metrics_dir: Path, prefix: str) -> list[dict[str, Any]]:
@@ -481,7 +611,11 @@ def render_report(metrics_dir: str | Path) -> str:
         "Eigen metrics per image after per-image median scaling, averaged over the images of "
         "each test group; predictions clamped to the cap. *ratio med / std*: median of the "
         "per-image scale ratios and std of ratio / median (scale consistency, monodepth2). "
-        "*Constant depth*: one depth everywhere, median-scaled like the network — the floor. "
+        "Two image-free baselines on the same images, scored the same way: *Layout prior*, the "
+        "per-row median of the training split's GT depth (one depth map for every image: the "
+        "average scene layout, nothing read from the image), and *Constant depth*, one depth "
+        "everywhere. A model that does not beat the layout prior has learned no image-dependent "
+        "depth. "
         "*Paper* rows: the paper's own results on the real ViViD test set, for reference only "
         "(not comparable when the data is the synthetic source).",
         "",
@@ -490,14 +624,22 @@ def render_report(metrics_dir: str | Path) -> str:
     ]
     for data in depth:
         lines.extend(_depth_rows(data))
+    lines += ["", "Verdicts (AbsRel of ours against each baseline on the same images):", ""]
+    for data in depth:
+        lines.extend(_depth_verdicts(data))
     lines += [
         "",
         "## Pose (Table II layout)",
         "",
         "SfMLearner's 5-frame evaluation: ATE (m, least-squares scale per snippet) and RE (rad), "
-        "mean ± std over all snippets of a sequence (stride 1). Below each table: the full "
-        "trajectory integrated from consecutive relative poses, RMSE after scale and after "
-        "Umeyama Sim(3) alignment.",
+        "mean ± std over all snippets of a sequence (stride 1). Baselines on the same snippets: "
+        "*Static camera* (identity relative poses) and *Constant velocity* (every step the "
+        "training split's mean consecutive-frame motion: chordal mean rotation, mean "
+        "translation). The fitted ATE scale may be negative, so a trajectory predicted backwards "
+        "scores a small ATE: only RE, and the share of snippets with a negative scale (below "
+        "each table), see the direction. Below each table: the full trajectory integrated from "
+        "consecutive relative poses, RMSE after scale and after Umeyama Sim(3) alignment, and "
+        "one verdict per sequence (beating the static camera needs ATE and RE below its own).",
         "",
     ]
     for data in pose:

@@ -17,13 +17,27 @@ L translations, then divided by L, *not* a per-frame RMSE);
 ``RE = Σ_i angle(gt_R_i · pred_R_i⁻¹) / L`` — the angle is summed over all L frames (the first
 one included, where it is 0) and divided by L.
 
+The fitted scale ``s`` is unconstrained, so it can be negative: a prediction that moves
+*backwards* is flipped onto the GT and scores an ATE near 0 (measured: an inverted trajectory
+scores 0.0003 against 0.026 for a static camera on indoor_val1). :func:`fit_snippet` therefore also
+returns ``s`` and the ATE with ``s`` constrained to ``>= 0`` (a reversed snippet then scores no
+better than no motion at all), and :func:`snippet_summary` the fraction of negative scales.
+
 Full trajectories: :func:`umeyama_alignment` (Umeyama 1991, Sim(3) or SE(3)) and
 :func:`align_trajectory`.
+
+Baselines that a learned model must beat (computed from GT of the *training* split only):
+
+* :func:`layout_prior` — the per-row median of the training GT depth, an image-free depth map
+  scored through :func:`depth_errors` like the network (per-image median scaling);
+* :func:`mean_rigid_motion` — the mean consecutive-frame relative pose of the training split,
+  the step of the constant-velocity pose baseline (see :mod:`thermodepth.predict`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
+from typing import NamedTuple, Protocol
 
 import cv2
 import numpy as np
@@ -161,25 +175,30 @@ def _check_snippet(name: str, poses: object) -> np.ndarray:
     return array
 
 
-def pose_errors(gt: np.ndarray, pred: np.ndarray) -> tuple[float, float]:
-    """ATE and RE of one snippet (SfMLearner's 5-frame evaluation).
+class SnippetFit(NamedTuple):
+    """Errors of one snippet (:func:`fit_snippet`)."""
+
+    ate: float
+    """``‖gt_t − s·pred_t‖_F / L`` with the least-squares scale ``s`` (SfMLearner's ATE)."""
+    re: float
+    """``Σ_i angle(gt_R_i · pred_R_i⁻¹) / L`` in radians."""
+    scale: float
+    """The fitted ``s``; negative when the predicted translations point against the GT."""
+    ate_nonneg: float
+    """The ATE with ``s`` constrained to ``>= 0``: equals :attr:`ate` when ``s >= 0``, else the
+    ATE of ``s = 0`` (no motion, ``‖gt_t‖_F / L``), the best a reversed prediction may score."""
+
+
+def fit_snippet(gt: np.ndarray, pred: np.ndarray) -> SnippetFit:
+    """ATE, RE and the fitted scale of one snippet (SfMLearner's 5-frame evaluation).
 
     Args:
         gt: ``[L, 3, 4]`` GT poses relative to the snippet's first frame (``first_T_i``).
         pred: ``[L, 3, 4]`` predicted poses, same convention (scale arbitrary).
 
     Returns:
-        ``(ate, re)``: ``ate = ‖gt_t − s·pred_t‖_F / L`` with the least-squares scale
-        ``s = Σ gt_t·pred_t / Σ pred_t²`` (0 when the predicted translations are all zero);
-        ``re = Σ_i angle(gt_R_i · pred_R_i⁻¹) / L`` in radians (summed over all L frames, as
-        upstream, then divided by L).
-
-    Example:
-        >>> gt = np.tile(np.hstack([np.eye(3), np.zeros((3, 1))]), (2, 1, 1))
-        >>> gt[1, 0, 3] = 1.0
-        >>> pred = gt.copy(); pred[1, 0, 3] = 0.5
-        >>> pose_errors(gt, pred)
-        (0.0, 0.0)
+        :class:`SnippetFit`; the least-squares scale is ``s = Σ gt_t·pred_t / Σ pred_t²``
+        (0 when the predicted translations are all zero).
     """
     gt = _check_snippet("pose_errors: gt", gt)
     pred = _check_snippet("pose_errors: pred", pred)
@@ -191,10 +210,63 @@ def pose_errors(gt: np.ndarray, pred: np.ndarray) -> tuple[float, float]:
     # A prediction with no translation at all has no scale to fit; upstream would divide by 0.
     scale = float(np.sum(gt_t * pred_t)) / denom if denom > 0 else 0.0
     ate = float(np.linalg.norm((gt_t - scale * pred_t).reshape(-1))) / length
+    ate_nonneg = ate if scale >= 0 else float(np.linalg.norm(gt_t.reshape(-1))) / length
     re = sum(
         rotation_angle(g[:, :3] @ np.linalg.inv(p[:, :3])) for g, p in zip(gt, pred, strict=True)
     )
-    return ate, float(re) / length
+    return SnippetFit(ate, float(re) / length, scale, ate_nonneg)
+
+
+def pose_errors(gt: np.ndarray, pred: np.ndarray) -> tuple[float, float]:
+    """ATE and RE of one snippet (SfMLearner's 5-frame evaluation).
+
+    Args:
+        gt: ``[L, 3, 4]`` GT poses relative to the snippet's first frame (``first_T_i``).
+        pred: ``[L, 3, 4]`` predicted poses, same convention (scale arbitrary).
+
+    Returns:
+        ``(ate, re)``: ``ate = ‖gt_t − s·pred_t‖_F / L`` with the least-squares scale
+        ``s = Σ gt_t·pred_t / Σ pred_t²`` (0 when the predicted translations are all zero);
+        ``re = Σ_i angle(gt_R_i · pred_R_i⁻¹) / L`` in radians (summed over all L frames, as
+        upstream, then divided by L). :func:`fit_snippet` also returns ``s``.
+
+    Example:
+        >>> gt = np.tile(np.hstack([np.eye(3), np.zeros((3, 1))]), (2, 1, 1))
+        >>> gt[1, 0, 3] = 1.0
+        >>> pred = gt.copy(); pred[1, 0, 3] = 0.5
+        >>> pose_errors(gt, pred)
+        (0.0, 0.0)
+    """
+    fit = fit_snippet(gt, pred)
+    return fit.ate, fit.re
+
+
+def snippet_summary(pairs: Iterable[tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
+    """Mean ± std of the snippet errors of ``(gt [L, 3, 4], pred [L, 3, 4])`` pairs.
+
+    Returns:
+        ``{"n_snippets", "ate_mean", "ate_std", "re_mean", "re_std", "ate_nonneg_mean",
+        "negative_scale_fraction"}`` — std is the population std (upstream's
+        ``errors.std(0)``); ``ate_nonneg_mean`` the mean :attr:`SnippetFit.ate_nonneg`;
+        ``negative_scale_fraction`` the share of snippets whose fitted scale is ``< 0`` (their
+        ATE was bought by flipping the prediction). NaN means when there is no snippet.
+    """
+    fits = [fit_snippet(gt, pred) for gt, pred in pairs]
+    if not fits:
+        nan = float("nan")
+        keys = ("ate_mean", "ate_std", "re_mean", "re_std", "ate_nonneg_mean")
+        return {"n_snippets": 0, **dict.fromkeys(keys, nan), "negative_scale_fraction": nan}
+    ate = np.array([f.ate for f in fits])
+    re = np.array([f.re for f in fits])
+    return {
+        "n_snippets": len(fits),
+        "ate_mean": float(np.mean(ate)),
+        "ate_std": float(np.std(ate)),
+        "re_mean": float(np.mean(re)),
+        "re_std": float(np.std(re)),
+        "ate_nonneg_mean": float(np.mean([f.ate_nonneg for f in fits])),
+        "negative_scale_fraction": float(np.mean([f.scale < 0 for f in fits])),
+    }
 
 
 def umeyama_alignment(
@@ -244,7 +316,8 @@ def align_trajectory(
 
     ``method``: ``"scale"`` — both start at their first position and only the least-squares scale
     is fitted (the monocular ambiguity, the same fit as :func:`pose_errors`); ``"sim3"`` — a
-    Umeyama Sim(3) fit over the whole trajectory.
+    Umeyama Sim(3) fit over the whole trajectory (scale 0, every position at the GT centroid,
+    when the prediction never moves).
 
     Returns:
         ``(aligned [N, 3], rmse)`` where ``rmse`` is the root mean square position error in GT
@@ -262,9 +335,161 @@ def align_trajectory(
         scale = float(np.sum(gt_rel * pred_rel)) / denom if denom > 0 else 0.0
         aligned = gt[0] + scale * pred_rel
     elif method == "sim3":
-        scale, rot, trans = umeyama_alignment(pred, gt, with_scale=True)
-        aligned = scale * pred @ rot.T + trans
+        if np.allclose(pred, pred[0], rtol=0.0, atol=0.0):
+            # a prediction that never moves has no shape to fit: the best similarity is scale 0,
+            # every position at the GT centroid (as "scale" falls back to s = 0)
+            aligned = np.broadcast_to(gt.mean(axis=0), gt.shape).copy()
+        else:
+            scale, rot, trans = umeyama_alignment(pred, gt, with_scale=True)
+            aligned = scale * pred @ rot.T + trans
     else:
         raise ValueError(f"align_trajectory: method must be 'scale' or 'sim3', got {method!r}")
     rmse = float(np.sqrt(np.mean(np.sum((aligned - gt) ** 2, axis=1))))
     return aligned, rmse
+
+
+# --- baselines --------------------------------------------------------------------------------
+def project_to_rotation(matrix: np.ndarray) -> np.ndarray:
+    """The rotation nearest to a 3×3 matrix in the Frobenius norm (SVD, determinant +1)."""
+    matrix = np.asarray(matrix, dtype=np.float64)
+    if matrix.shape != (3, 3):
+        raise ValueError(f"project_to_rotation: expected [3, 3], got shape {matrix.shape}")
+    u, _, vt = np.linalg.svd(matrix)
+    sign = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt)) or 1.0])
+    return u @ sign @ vt
+
+
+def mean_rigid_motion(transforms: np.ndarray) -> np.ndarray:
+    """Mean of rigid transforms ``[M, 4, 4]`` (or ``[M, 3, 4]``) → ``[4, 4]``.
+
+    Rotation: the chordal L2 mean (Hartley et al., "Rotation averaging", IJCV 2013), the rotation
+    minimizing ``Σ_i ‖R − R_i‖_F²`` — the arithmetic mean of the matrices projected back onto
+    SO(3). It is well defined for any set of rotations (a mean of Euler angles or of 6-vectors
+    depends on the parametrization and wraps at ±π); for the small per-frame rotations of a
+    video it agrees with the mean axis-angle vector to second order. Translation: the arithmetic
+    mean of the ``t_i`` (each expressed in its own step's frame, as the relative poses are).
+
+    Raises:
+        ValueError: no transform, bad shape, NaN.
+    """
+    transforms = _as_float_array("mean_rigid_motion: transforms", transforms, 3)
+    if transforms.shape[0] < 1 or transforms.shape[1:] not in ((3, 4), (4, 4)):
+        raise ValueError(
+            f"mean_rigid_motion: expected [M, 4, 4] or [M, 3, 4] with M >= 1, got "
+            f"{transforms.shape}"
+        )
+    out = np.eye(4)
+    out[:3, :3] = project_to_rotation(transforms[:, :3, :3].mean(axis=0))
+    out[:3, 3] = transforms[:, :3, 3].mean(axis=0)
+    return out
+
+
+class DepthSource(Protocol):
+    """What :func:`layout_prior` reads: a sequence of GT depth maps (e.g. a ProcessedSequence)."""
+
+    def __len__(self) -> int: ...
+
+    def read_depth(self, i: int) -> np.ndarray: ...
+
+
+# Pass-1 histogram bins per row of :func:`layout_prior` (linear over the valid range). The result
+# is exact whatever the number; it only bounds the values kept in pass 2 (those of ≤ 2 bins).
+_PRIOR_BINS = 4096
+
+
+def _valid_rows_values(
+    depth: np.ndarray, shape: tuple[int, int] | None, min_depth: float, max_depth: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(row index, value, histogram bin) of the valid pixels of one GT map ``[H, W]``."""
+    depth = np.asarray(depth)
+    if depth.ndim != 2 or (shape is not None and depth.shape != shape):
+        raise ValueError(
+            f"layout_prior: GT depth maps must all be [H, W] of one size, got {depth.shape} "
+            f"after {shape}"
+        )
+    rows, cols = np.nonzero((depth > min_depth) & (depth < max_depth))
+    values = depth[rows, cols].astype(np.float64)
+    bins = ((values - min_depth) / (max_depth - min_depth) * _PRIOR_BINS).astype(np.int64)
+    return rows, values, np.clip(bins, 0, _PRIOR_BINS - 1)
+
+
+def _depth_maps(sequences: Sequence[DepthSource]) -> Iterable[np.ndarray]:
+    for seq in sequences:
+        for i in range(len(seq)):
+            yield seq.read_depth(i)
+
+
+def layout_prior(
+    sequences: Sequence[DepthSource], min_depth: float, max_depth: float
+) -> np.ndarray:
+    """The image-free depth baseline: the per-row median of the GT depth of ``sequences``.
+
+    For each image row, the median over every frame and column of the valid GT pixels
+    (``min_depth < gt < max_depth``, the validity rule of :func:`depth_errors`; 0 = no
+    measurement), at the GT's own resolution (the evaluation resolution). It captures "floor
+    near the bottom, far things at the horizon" and nothing about the image: a network that does
+    not beat it has learned no image-dependent depth. A row without any valid pixel takes the
+    value linearly interpolated between the nearest rows that have one (constant beyond the
+    first/last). Scored like the network: per-image median scaling in :func:`depth_errors`.
+
+    The median is exact (``np.median`` of all the row's valid values) without holding every
+    frame in memory: pass 1 counts each row's values in :data:`_PRIOR_BINS` bins and finds the
+    bins of the two middle order statistics; pass 2 keeps only the values of those bins.
+
+    Args:
+        sequences: the training split's sequences (``len`` and ``read_depth(i) -> [H, W]``).
+        min_depth, max_depth: the valid GT range (the scene's eval caps).
+
+    Returns:
+        float64 ``[H, W]`` depth, constant along each row.
+
+    Raises:
+        NoValidPixelsError: no valid GT pixel in any frame; ValueError: no frame, maps of
+            different sizes.
+
+    Example:
+        >>> class Seq:
+        ...     def __len__(self): return 2
+        ...     def read_depth(self, i): return np.array([[1.0, 0.0], [2.0, 4.0 + i]])
+        >>> layout_prior([Seq()], 1e-3, 10.0)
+        array([[1., 1.],
+               [3., 3.]])
+    """
+    if not 0 <= min_depth < max_depth:
+        raise ValueError(
+            f"layout_prior: need 0 <= min_depth < max_depth, got {min_depth}, {max_depth}"
+        )
+    shape: tuple[int, int] | None = None
+    counts = np.zeros(0, dtype=np.int64)
+    for depth in _depth_maps(sequences):  # pass 1: per-row histograms [H, bins]
+        rows, _, bins = _valid_rows_values(depth, shape, min_depth, max_depth)
+        if shape is None:
+            shape = depth.shape
+            counts = np.zeros((shape[0], _PRIOR_BINS), dtype=np.int64)
+        flat = np.bincount(rows * _PRIOR_BINS + bins, minlength=counts.size)
+        counts += flat.reshape(counts.shape)
+    if shape is None:
+        raise ValueError("layout_prior: no GT depth frames")
+    n = counts.sum(axis=1)  # [H] valid values per row
+    if not n.any():
+        raise NoValidPixelsError(f"layout_prior: no GT pixel inside ({min_depth}, {max_depth}) m")
+    # 0-based ranks of the two middle values of each row (equal for odd n), and their bins
+    ranks = np.stack([(n - 1) // 2, n // 2], axis=1)  # [H, 2]
+    cum = np.cumsum(counts, axis=1)
+    first_bin = (cum <= ranks[:, :1]).sum(axis=1)  # the first bin whose cumulative count > rank
+    last_bin = (cum <= ranks[:, 1:]).sum(axis=1)
+    before = np.where(first_bin > 0, cum[np.arange(shape[0]), np.maximum(first_bin - 1, 0)], 0)
+    kept_rows, kept_values = [], []
+    for depth in _depth_maps(sequences):  # pass 2: the values of the middle bins only
+        rows, values, bins = _valid_rows_values(depth, shape, min_depth, max_depth)
+        keep = (bins >= first_bin[rows]) & (bins <= last_bin[rows])
+        kept_rows.append(rows[keep])
+        kept_values.append(values[keep])
+    rows, values = np.concatenate(kept_rows), np.concatenate(kept_values)
+    order = np.lexsort((values, rows))  # by row, then by value
+    rows, values = rows[order], values[order]
+    has = np.flatnonzero(n > 0)
+    start = np.searchsorted(rows, has)[:, None]  # each row's first kept value
+    middle = values[start + ranks[has] - before[has, None]]  # [rows with GT, 2]
+    filled = np.interp(np.arange(shape[0]), has, middle.mean(axis=1))
+    return np.repeat(filled[:, None], shape[1], axis=1)

@@ -9,6 +9,11 @@ of ``ref_T_tgt``. For consecutive frames ``i, i+1`` we ask ``pose(i, i+1)`` = ``
 chain its inverse, as SC-SfMLearner's ``test_pose.py`` does
 (``global_pose = global_pose @ inv(pose_mat)``), so that a snippet's poses are
 ``first_T_i`` — the same frame convention as the GT from :func:`poses_relative_to_first`.
+
+Pose baselines use the same contract: :func:`pose_baseline_steps` gives the one ``(i+1)_T_i`` a
+static camera (identity) and a constant-velocity model (the mean GT step of the training split)
+predict for every pair, :func:`constant_relative_poses` repeats it along a sequence, and
+:func:`snippet_pairs` cuts any relative poses into the scored snippets.
 """
 
 from __future__ import annotations
@@ -21,6 +26,10 @@ from tqdm import tqdm
 
 from thermodepth.data.preprocess import raw_to_input, resize_thermal
 from thermodepth.geometry import pose_vec2mat
+from thermodepth.metrics import mean_rigid_motion
+
+POSE_BASELINES: tuple[str, ...] = ("static", "constant_velocity")
+"""The pose baselines of :func:`pose_baseline_steps`, in report order."""
 
 
 def resolve_device(name: str) -> torch.device:
@@ -201,3 +210,72 @@ def snippet_windows(num_frames: int, length: int) -> list[range]:
     if length < 2:
         raise ValueError(f"snippet length must be >= 2, got {length}")
     return [range(s, s + length) for s in range(num_frames - length + 1)]
+
+
+def gt_relative_poses(world_T_cam: np.ndarray) -> np.ndarray:
+    """GT consecutive relative poses ``(i+1)_T_i = inv(world_T_(i+1)) @ world_T_i``.
+
+    The convention of :func:`consecutive_relative_poses` (what the network predicts), so that
+    ``chain_relative_poses(gt_relative_poses(p))`` equals ``poses_relative_to_first(p)``.
+
+    Args:
+        world_T_cam: ``[N, 3, 4]`` camera-to-world poses, ``N >= 2``.
+
+    Returns:
+        float64 ``[N − 1, 4, 4]``.
+    """
+    poses = np.asarray(world_T_cam, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (3, 4) or len(poses) < 2:
+        raise ValueError(f"gt_relative_poses: expected [N >= 2, 3, 4], got {poses.shape}")
+    homo = _to_homogeneous(poses)
+    return np.linalg.inv(homo[1:]) @ homo[:-1]
+
+
+def pose_baseline_steps(train_poses: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """The relative pose ``(i+1)_T_i`` ``[4, 4]`` each pose baseline predicts for every pair.
+
+    * ``static``: the identity (a camera that never moves);
+    * ``constant_velocity``: the mean consecutive-frame GT motion of the training split, pooled
+      over the consecutive pairs of every training sequence, averaged by
+      :func:`~thermodepth.metrics.mean_rigid_motion` (chordal mean rotation, mean translation).
+      Gap 1 in the processed frames, the gap of the scored snippets (both splits are subsampled
+      by the same speed rule at extract).
+
+    Args:
+        train_poses: the ``[N_k, 3, 4]`` camera-to-world poses of each training sequence.
+    """
+    steps = [gt_relative_poses(p) for p in train_poses if len(p) >= 2]
+    if not steps:
+        raise ValueError("pose baselines: no training sequence with >= 2 frames")
+    return {"static": np.eye(4), "constant_velocity": mean_rigid_motion(np.concatenate(steps))}
+
+
+def constant_relative_poses(step: np.ndarray, num_frames: int) -> np.ndarray:
+    """The same relative pose ``step [4, 4]`` for each of the ``num_frames − 1`` pairs."""
+    step = np.asarray(step, dtype=np.float64)
+    if step.shape != (4, 4):
+        raise ValueError(f"constant_relative_poses: expected [4, 4], got {step.shape}")
+    return np.tile(step, (max(num_frames - 1, 0), 1, 1))
+
+
+def snippet_pairs(
+    world_T_cam: np.ndarray, relative: np.ndarray, length: int
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The scored snippets of a sequence: ``(gt [L, 3, 4], pred [L, 3, 4])`` per window.
+
+    Args:
+        world_T_cam: ``[N, 3, 4]`` GT camera-to-world poses.
+        relative: ``[N − 1, 4, 4]`` predicted ``(i+1)_T_i`` (network or baseline).
+        length: snippet length L (all windows of L consecutive frames, stride 1).
+    """
+    if len(relative) != len(world_T_cam) - 1:
+        raise ValueError(
+            f"snippet_pairs: {len(relative)} relative poses for {len(world_T_cam)} frames"
+        )
+    return [
+        (
+            poses_relative_to_first(world_T_cam[w.start : w.stop]),
+            chain_relative_poses(relative[w.start : w.stop - 1])[:, :3, :],
+        )
+        for w in snippet_windows(len(world_T_cam), length)
+    ]
