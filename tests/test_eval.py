@@ -1,9 +1,12 @@
-"""Tests for thermodepth.predict and thermodepth.evaluation on a tiny processed dataset.
+"""Tests for thermodepth.predict, thermodepth.evaluation and the training validation's baselines
+and best_pose criterion, on a tiny processed dataset.
 
 The dataset is written by hand in the processed layout; its thermal frames encode the GT depth
 (raw = 1000 + 1000·depth), so an "oracle" depth predictor can be patched in to check that the
 stage pairs every prediction with its own GT frame (errors exactly 0), and an oracle pose
 predictor returning the contract's ``(i+1)_T_i`` checks the chaining conventions end to end.
+Two training sequences (``train_indoor.txt``) feed the layout prior and the constant-velocity
+baseline, which are recomputed independently here.
 """
 
 from __future__ import annotations
@@ -20,13 +23,18 @@ import pytest
 import torch
 
 from thermodepth import evaluation, predict
-from thermodepth.checkpoint import save_checkpoint
+from thermodepth.checkpoint import load_checkpoint, save_checkpoint
+from thermodepth.data.processed import load_sequence
+from thermodepth.metrics import DEPTH_METRIC_KEYS
 from thermodepth.models import DepthPoseNet
 from thermodepth.params import Params, load_params
+from thermodepth.training import validation
 
 ROOT = Path(__file__).resolve().parents[1]
 H, W = 64, 96  # processed size = model resolution (deepest map 2x3: reflection pad needs >1)
 N_FRAMES = 7
+TEST_NAMES = ("indoor_robust_dark", "indoor_aggresive_local", "indoor_robust_varying")
+TRAIN_NAMES = ("indoor_robust_global", "indoor_unstable_global")
 
 
 def tiny_params() -> Params:
@@ -44,38 +52,67 @@ def _rot_y(angle: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def _write_sequence(root: Path, name: str, seed: int) -> None:
+def _curved_poses(n: int) -> np.ndarray:
+    """``[n, 3, 4]`` camera-to-world poses: yaw 0.05 rad per frame, accelerating translation."""
+    return np.stack(
+        [np.hstack([_rot_y(0.05 * i), [[0.3 * i], [0.02 * i * i], [0.5 * i]]]) for i in range(n)]
+    )
+
+
+def _write_sequence(
+    root: Path, name: str, seed: int, poses: np.ndarray | None = None, n_frames: int = N_FRAMES
+) -> None:
     rng = np.random.default_rng(seed)
     seq = root / name
     (seq / "Thermal").mkdir(parents=True)
     (seq / "Depth_T").mkdir()
-    poses = []
-    for i in range(N_FRAMES):
+    # deeper towards the bottom rows for the training sequences, so the layout prior has rows
+    ramp = np.linspace(0.0, 3.0, H)[:, None] if name in TRAIN_NAMES else 0.0
+    for i in range(n_frames):
         # millimetre steps, so that the raw encoding below is exact
-        depth = np.round(rng.uniform(1.0, 8.0, size=(H, W)), 3).astype(np.float32)
+        depth = np.round(rng.uniform(1.0, 6.0, size=(H, W)) + ramp, 3).astype(np.float32)
         depth[:2] = 0.0  # rows without a measurement
+        depth[rng.random((H, W)) < 0.1] = 0.0
         if i == 3 and name == "indoor_robust_dark":
             depth[:] = 0.0  # a frame with no valid GT at all: skipped, counted
         raw = np.rint(1000 + 1000 * depth.astype(np.float64)).astype(np.uint16)
         stem = f"{i + 1:06d}"
         cv2.imwrite(str(seq / "Thermal" / f"{stem}.png"), raw)
         np.save(seq / "Depth_T" / f"{stem}.npy", depth)
-        pose = np.hstack([_rot_y(0.05 * i), [[0.3 * i], [0.02 * i * i], [0.5 * i]]])
-        poses.append(pose.reshape(-1))
-    np.savetxt(seq / "poses_T.txt", np.array(poses))
+    poses = _curved_poses(n_frames) if poses is None else poses
+    np.savetxt(seq / "poses_T.txt", poses.reshape(-1, 12))
     np.savetxt(seq / "cam_T.txt", np.array([[50.0, 0, W / 2], [0, 50.0, H / 2], [0, 0, 1]]))
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("processed")
-    names = ["indoor_robust_dark", "indoor_aggresive_local", "indoor_robust_varying"]
-    for k, name in enumerate(names):
+    for k, name in enumerate(TEST_NAMES + TRAIN_NAMES):
         _write_sequence(root, name, k)
-    (root / "test_indoor.txt").write_text("\n".join(names) + "\n")
+    (root / "test_indoor.txt").write_text("\n".join(TEST_NAMES) + "\n")
     (root / "test_indoor_lit.txt").write_text("indoor_aggresive_local\nindoor_robust_varying\n")
     (root / "test_indoor_dark.txt").write_text("indoor_robust_dark\n")
+    (root / "train_indoor.txt").write_text("\n".join(TRAIN_NAMES) + "\n")
     return root
+
+
+def _independent_layout_prior(root: Path) -> np.ndarray:
+    """np.median per row of every valid training GT pixel; rows without GT copy the nearest."""
+    stack = np.stack(
+        [
+            np.load(path).astype(np.float64)
+            for name in TRAIN_NAMES
+            for path in sorted((root / name / "Depth_T").glob("*.npy"))
+        ]
+    )
+    rows = []
+    for r in range(H):
+        values = stack[:, r][(stack[:, r] > 1e-3) & (stack[:, r] < 10.0)]
+        rows.append(np.median(values) if values.size else np.nan)
+    rows = np.array(rows)
+    assert np.isnan(rows[:2]).all() and not np.isnan(rows[2:]).any()
+    rows[:2] = rows[2]  # rows 0-1 never have GT in the fixture
+    return np.repeat(rows[:, None], W, axis=1)
 
 
 @pytest.fixture(scope="module")
@@ -175,6 +212,50 @@ def test_constant_baseline_matches_independent_computation(dataset: Path, real_r
     assert cv2.imread(str(real_run / "depth_indoor.png")) is not None
 
 
+def test_layout_prior_matches_independent_computation(dataset: Path, real_run: Path) -> None:
+    out = json.loads((real_run / "metrics" / "depth_indoor.json").read_text())
+    assert out["layout_prior"] == {"train_sequences": list(TRAIN_NAMES), "n_train_frames": 14}
+    prior = _independent_layout_prior(dataset)
+    for group, names in (
+        ("indoor_dark", ["indoor_robust_dark"]),
+        ("indoor_lit", ["indoor_aggresive_local", "indoor_robust_varying"]),
+    ):
+        abs_rels, rmses = [], []
+        for name in names:
+            for path in sorted((dataset / name / "Depth_T").glob("*.npy")):
+                gt = np.load(path).astype(np.float64)
+                valid = (gt > 1e-3) & (gt < 10.0)
+                if not valid.any():
+                    continue
+                pred = prior[valid] * np.median(gt[valid]) / np.median(prior[valid])
+                pred = np.clip(pred, 1e-3, 10.0)
+                abs_rels.append(np.mean(np.abs(gt[valid] - pred) / gt[valid]))
+                rmses.append(np.sqrt(np.mean((gt[valid] - pred) ** 2)))
+        base = out["groups"][group]["layout_prior"]
+        assert base["abs_rel"] == pytest.approx(np.mean(abs_rels), rel=1e-9)
+        assert base["rmse"] == pytest.approx(np.mean(rmses), rel=1e-9)
+        assert base["n_images"] == out["groups"][group]["constant_depth"]["n_images"]
+        # the bottom rows of the training GT are deeper: the prior is not a constant
+        assert base["abs_rel"] != out["groups"][group]["constant_depth"]["abs_rel"]
+
+
+def test_layout_prior_predictor_scores_exactly_the_layout_prior(
+    dataset: Path, checkpoints: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    prior = (_independent_layout_prior(dataset) * 0.1).astype(np.float32)  # any scale
+
+    def predict_prior(model: object, raws: np.ndarray, params: Params, **_: object) -> np.ndarray:
+        return np.repeat(prior[None], len(raws), axis=0)
+
+    monkeypatch.setattr(evaluation, "predict_depth", predict_prior)
+    out = evaluation.evaluate_depth(
+        dataset, checkpoints, "indoor", tiny_params(), tmp_path / "d.json", tmp_path / "d.png"
+    )
+    for group in out["groups"].values():
+        for key in (*DEPTH_METRIC_KEYS, "ratio_std", "n_images"):
+            assert group["ours"][key] == pytest.approx(group["layout_prior"][key], abs=1e-6), key
+
+
 def _oracle_relative(dataset: Path, scale: float):
     def fn(model: object, raws: np.ndarray, params: Params, *a: object, **k: object) -> np.ndarray:
         # find the sequence by its first frame, return the contract's (i+1)_T_i
@@ -204,8 +285,22 @@ def test_evaluate_pose_oracle_gives_zero_errors(
         assert res["n_snippets"] == N_FRAMES - 5 + 1
         assert res["ate_mean"] == pytest.approx(0.0, abs=1e-9)
         assert res["re_mean"] == pytest.approx(0.0, abs=1e-7)
+        assert res["negative_scale_fraction"] == 0.0
         assert res["trajectory_rmse_scale"] == pytest.approx(0.0, abs=1e-9)
         assert res["trajectory_rmse_sim3"] == pytest.approx(0.0, abs=1e-9)
+        static = res["baselines"]["static"]
+        assert static["n_snippets"] == res["n_snippets"]
+        assert static["ate_mean"] > 0.05 and static["re_mean"] > 0.05  # the camera moves
+        # static: scale 0, ATE = mean ‖gt_t‖_F / L, RE = mean angle / L, by hand
+        poses = load_sequence(dataset, "indoor_robust_dark").poses
+        ates, res_ = [], []
+        for start in range(N_FRAMES - 4):
+            gt = predict.poses_relative_to_first(poses[start : start + 5])
+            ates.append(np.linalg.norm(gt[:, :, 3]) / 5)
+            res_.append(sum(math.acos((np.trace(g[:, :3]) - 1) / 2) for g in gt) / 5)
+        hand = out["sequences"]["indoor_robust_dark"]["baselines"]["static"]
+        assert hand["ate_mean"] == pytest.approx(np.mean(ates))
+        assert hand["re_mean"] == pytest.approx(np.mean(res_))
     assert cv2.imread(str(tmp_path / "p.png")) is not None
 
 
@@ -222,7 +317,59 @@ def test_evaluate_pose_detects_reversed_convention(
     out = evaluation.evaluate_pose(
         dataset, checkpoints, "indoor", tiny_params(), tmp_path / "p.json", tmp_path / "p.png"
     )
-    assert all(r["re_mean"] > 0.01 for r in out["sequences"].values())
+    for res in out["sequences"].values():
+        assert res["re_mean"] > 0.01
+        # the least-squares scale flips every reversed snippet: ATE alone is fooled, the
+        # negative-scale fraction says so
+        assert res["negative_scale_fraction"] == 1.0
+        assert res["ate_mean"] < 0.5 * res["baselines"]["static"]["ate_mean"]
+        assert res["ate_nonneg_mean"] == pytest.approx(res["baselines"]["static"]["ate_mean"])
+        assert res["re_mean"] > res["baselines"]["static"]["re_mean"]
+
+
+def _constant_motion(n: int, step: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """Camera-to-world poses with ``(i+1)_T_i = step`` for every i, from ``start [4, 4]``."""
+    world = [start]
+    for _ in range(n - 1):
+        world.append(world[-1] @ np.linalg.inv(step))
+    return np.stack(world)[:, :3, :]
+
+
+def test_constant_velocity_is_exact_on_constant_motion(
+    checkpoints: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    step = np.eye(4)
+    step[:3, :3] = _rot_y(0.04)
+    step[:3, 3] = [0.05, -0.01, -0.3]
+    root = tmp_path / "processed"
+    for k, name in enumerate((*TEST_NAMES, *TRAIN_NAMES)):
+        start = np.eye(4)
+        start[:3, :3] = _rot_y(0.7 * k)  # other starting poses, the same motion
+        start[:3, 3] = [k, 0.5, -2.0 * k]
+        _write_sequence(root, name, k, _constant_motion(9, step, start), n_frames=9)
+    (root / "test_indoor.txt").write_text("\n".join(TEST_NAMES) + "\n")
+    (root / "train_indoor.txt").write_text("\n".join(TRAIN_NAMES) + "\n")
+    # ours: a static camera (any predictor will do; the baselines are what is tested)
+    monkeypatch.setattr(
+        evaluation,
+        "consecutive_relative_poses",
+        lambda model, raws, *a, **k: predict.constant_relative_poses(np.eye(4), len(raws)),
+    )
+    out = evaluation.evaluate_pose(
+        root, checkpoints, "indoor", tiny_params(), tmp_path / "p.json", tmp_path / "p.png"
+    )
+    cv = out["constant_velocity_step"]
+    np.testing.assert_allclose(cv["matrix"], step, atol=1e-12)
+    assert cv["rotation_angle"] == pytest.approx(0.04)
+    for res in out["sequences"].values():
+        velocity, static = res["baselines"]["constant_velocity"], res["baselines"]["static"]
+        assert velocity["n_snippets"] == 5
+        assert velocity["ate_mean"] == pytest.approx(0.0, abs=1e-12)
+        assert velocity["re_mean"] == pytest.approx(0.0, abs=1e-7)
+        assert static["ate_mean"] > 0.1 and static["re_mean"] > 0.05
+        assert res["ate_mean"] == pytest.approx(static["ate_mean"])  # ours is static here
+    saved = json.loads((tmp_path / "p.json").read_text())
+    assert saved["sequences"]["indoor_robust_dark"]["baselines"]["static"]["ate_mean"] > 0.1
 
 
 def test_real_network_pose_and_report(real_run: Path) -> None:
@@ -240,6 +387,39 @@ def test_real_network_pose_and_report(real_run: Path) -> None:
     assert f"{first['ate_mean']:.4f}±{first['ate_std']:.4f}" in report
     assert "M_slow + I_dark ATE" in report
     assert "![trajectory_indoor.png](figures/trajectory_indoor.png)" in report
+    # the baselines beside ours, and one verdict per group / sequence
+    layout = depth["groups"]["indoor_dark"]["layout_prior"]
+    assert (
+        f"| Indoor Dark | Layout prior (train GT row median, median-scaled) | - | - | - | 0-10m "
+        f"| {layout['abs_rel']:.3f} | {layout['sq_rel']:.3f} |"
+    ) in report
+    beats = "yes" if dark["abs_rel"] < layout["abs_rel"] else "**no**"
+    assert (
+        f"- Indoor Dark: beats layout prior: {beats} (AbsRel {dark['abs_rel']:.4f} vs "
+        f"{layout['abs_rel']:.4f}, ×{dark['abs_rel'] / layout['abs_rel']:.3f}); "
+        "beats constant depth: "
+    ) in report
+    assert report.count("- Indoor Well-lit: beats layout prior: ") == 1
+    for name, label in (
+        ("static", "Static camera (identity)"),
+        ("constant_velocity", "Constant velocity (train mean step)"),
+    ):
+        cells = " | ".join(
+            f"{s['ate_mean']:.4f}±{s['ate_std']:.4f} | {s['re_mean']:.4f}±{s['re_std']:.4f}"
+            for s in (
+                pose["sequences"][n]["baselines"][name] for n in evaluation.POSE_SEQUENCES["indoor"]
+            )
+        )
+        assert f"| Indoor | {label} | {cells} |" in report
+    static = first["baselines"]["static"]
+    assert "- M_slow + I_dark: beats static (ATE and RE): " in report
+    assert (
+        f"(ATE {first['ate_mean']:.4f} vs {static['ate_mean']:.4f}, RE {first['re_mean']:.4f}"
+        in report
+    )
+    assert report.count("beats constant velocity (ATE): ") == 3
+    negative = f"{100 * first['negative_scale_fraction']:.0f}%"
+    assert f"| indoor_robust_dark | {N_FRAMES} | {N_FRAMES - 4} | {negative} |" in report
 
 
 def test_report_without_metrics_is_an_error(tmp_path: Path) -> None:
@@ -365,3 +545,149 @@ def test_stage_entry_point_reports_one_line(dataset: Path, tmp_path: Path) -> No
         "stage first)"
     ]
     assert not (tmp_path / "m.json").exists()
+
+
+# --- training validation: baselines and the best_pose criterion ---------------------------------
+
+
+def _validator(dataset: Path) -> validation.Validator:
+    return validation.Validator(
+        [load_sequence(dataset, n) for n in TEST_NAMES],
+        tiny_params(),
+        "indoor",
+        train_sequences=[load_sequence(dataset, n) for n in TRAIN_NAMES],
+    )
+
+
+def _static_relative(model: object, raws: np.ndarray, *a: object, **k: object) -> np.ndarray:
+    return predict.constant_relative_poses(np.eye(4), len(raws))
+
+
+def test_validator_baselines_match_the_eval_stage(dataset: Path, real_run: Path) -> None:
+    val = _validator(dataset)
+    np.testing.assert_allclose(val.layout_prior, _independent_layout_prior(dataset), rtol=1e-12)
+    depth = json.loads((real_run / "metrics" / "depth_indoor.json").read_text())
+    pose = json.loads((real_run / "metrics" / "pose_indoor.json").read_text())
+    # the validator pools every frame of its sequences: here those of both Table I groups
+    groups = depth["groups"].values()
+    n = sum(g["n_images"] for g in groups)
+    pooled = sum(g["layout_prior"]["abs_rel"] * g["n_images"] for g in groups) / n
+    assert val.layout_baseline["abs_rel"] == pytest.approx(pooled)
+    seqs = pose["sequences"].values()
+    for name in ("static", "constant_velocity"):
+        pooled = np.mean([s["baselines"][name]["ate_mean"] for s in seqs])  # equal snippet counts
+        assert val.pose_baselines[name]["ate_mean"] == pytest.approx(pooled)
+    flat = val.baseline_metrics()
+    assert flat["layout_prior_abs_rel"] == val.layout_baseline["abs_rel"]
+    assert flat["static_pose_score"] == pytest.approx(2.0)
+    assert set(flat) >= {"baseline_abs_rel", "static_ate", "static_re", "constant_velocity_ate"}
+
+
+def test_reversed_poses_do_not_win_best_pose(
+    dataset: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    val = _validator(dataset)
+    oracle = _oracle_relative(dataset, 0.3)
+    predictors = {
+        "gt": oracle,
+        "reversed": lambda *a, **k: np.linalg.inv(oracle(*a, **k)),
+        "static": _static_relative,
+    }
+    monkeypatch.setattr(validation, "predict_depth", _oracle_depth)
+    scores = {}
+    for name, fn in predictors.items():
+        monkeypatch.setattr(validation, "consecutive_relative_poses", fn)
+        scores[name] = val.run(torch.nn.Identity())
+    gt, rev, static = scores["gt"], scores["reversed"], scores["static"]
+    # ATE alone would choose the reversed trajectory over standing still ...
+    assert rev["ate"] < 0.5 * static["ate"]
+    assert rev["negative_scale_fraction"] == 1.0
+    # ... the pose score does not: reversed > static (= 2 by construction) > GT (= 0)
+    assert static["pose_score"] == pytest.approx(2.0)
+    assert rev["pose_score"] > 2.5
+    assert gt["pose_score"] == pytest.approx(0.0, abs=1e-6)
+    assert gt["abs_rel"] == pytest.approx(0.0, abs=1e-6)
+    verdict = val.verdicts(gt)
+    assert verdict["beats_layout_prior"] and verdict["beats_static_pose"]
+    assert verdict["beats_constant_velocity_ate"]
+    assert not val.verdicts(static)["beats_static_pose"]
+
+
+def test_pose_selection_score_hand_computed() -> None:
+    static = {"ate_mean": 0.02, "re_mean": 0.01, "ate_nonneg_mean": 0.02}
+    model = {"ate_mean": 0.001, "re_mean": 0.005, "ate_nonneg_mean": 0.01}
+    # ATE⁺ (not the flipped ATE) over static's ATE, plus RE over static's RE
+    assert validation.pose_selection_score(model, static) == pytest.approx(0.5 + 0.5)
+    assert validation.pose_selection_score(static, static) == pytest.approx(2.0)
+    still = {"ate_mean": 0.0, "re_mean": 0.0, "ate_nonneg_mean": 0.0}  # no motion to normalize
+    assert validation.pose_selection_score(model, still) == pytest.approx(0.015)
+
+
+def test_training_selects_best_pose_by_pose_score_not_ate(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Epoch 1 predicts the validation motion reversed (smallest ATE), epoch 2 the right
+    direction with noise, epoch 3 no motion: best_pose.pt must hold epoch 2."""
+    from conftest import make_processed_vivid
+    from thermodepth.mapcache import write_cache
+    from thermodepth.training.loop import TrainPaths, train
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("THERMODEPTH_TRACKING", "on")
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.setenv("MLFLOW_DISABLE_TELEMETRY", "true")
+    torch.set_num_threads(1)
+    base = load_params(ROOT / "params.yaml")
+    params = dataclasses.replace(
+        base,
+        mapping=dataclasses.replace(base.mapping, interval=1, workers=1),
+        train=dataclasses.replace(
+            base.train,
+            height=48,
+            width=64,
+            batch_size=1,
+            epochs=3,
+            epoch_size=1,
+            device="cpu",
+            num_workers=0,
+            num_val_images=0,
+        ),
+    )
+    processed = make_processed_vivid(tmp_path / "data", n_frames=8, h=40, w=56)
+    write_cache(processed, tmp_path / "mapped", "indoor", params.mapping)
+    gt_rel = predict.gt_relative_poses(load_sequence(processed, "indoor_val1").poses)
+    noisy = gt_rel.copy()
+    noisy[:, :3, 3] += np.random.default_rng(0).normal(0.0, 0.02, size=(len(gt_rel), 3))
+    noisy[:, :3, :3] = noisy[:, :3, :3] @ _rot_y(0.004)
+    per_epoch = iter([np.linalg.inv(gt_rel), noisy, np.tile(np.eye(4), (len(gt_rel), 1, 1))])
+    monkeypatch.setattr(validation, "consecutive_relative_poses", lambda *a, **k: next(per_epoch))
+    paths = TrainPaths(
+        processed, tmp_path / "mapped", tmp_path / "ckpt", tmp_path / "t.json", tmp_path / "t.png"
+    )
+    result = train(paths, "indoor", params, project_root=tmp_path, progress=False)
+    history = load_checkpoint(paths.checkpoint_dir / "last.pt")["history"]["epochs"]
+    ates = [e["ate"] for e in history]
+    assert ates[0] < ates[1]  # selection by ATE would have kept the reversed epoch 1
+    assert history[0]["negative_scale_fraction"] == 1.0
+    assert history[0]["pose_score"] > 2.0 > history[1]["pose_score"]
+    assert result["best"]["pose_score_epoch"] == 2
+    assert result["best"]["ate"] == pytest.approx(ates[1])
+    assert load_checkpoint(paths.checkpoint_dir / "best_pose.pt")["epoch"] == 2
+    # the train metrics carry the baselines and their verdicts
+    assert result["layout_prior"]["abs_rel"] > 0
+    assert result["pose_baselines"]["static"]["pose_score"] == pytest.approx(2.0)
+    assert {"beats_layout_prior", "beats_static_pose", "beats_constant_velocity_ate"} <= set(result)
+    assert json.loads(paths.metrics_path.read_text())["best"]["pose_score_epoch"] == 2
+    # MLflow: the baselines and the pose diagnostics per epoch, the verdicts as tags
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=uri)
+    run = client.search_runs([client.get_experiment_by_name("train_indoor").experiment_id])[0]
+    for key in ("layout_prior_abs_rel", "static_ate", "static_re", "constant_velocity_re"):
+        assert run.data.metrics[f"val/{key}"] == pytest.approx(history[-1][key]), key
+    scores = client.get_metric_history(run.info.run_id, "val/pose_score")
+    assert [m.value for m in sorted(scores, key=lambda m: m.step)] == pytest.approx(
+        [e["pose_score"] for e in history]
+    )
+    assert "val/negative_scale_fraction" in run.data.metrics
+    assert run.data.tags["beats_layout_prior"] == str(result["beats_layout_prior"])

@@ -41,8 +41,12 @@ from thermodepth.training.figures import save_training_curves, save_validation_p
 from thermodepth.training.resume import code_fingerprint, decide_resume, fingerprint_files
 from thermodepth.training.validation import Validator
 
-# Validation metrics kept per epoch, logged and plotted (depth: Eigen; pose: 5-frame ATE/RE).
-_VAL_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "ate", "re")
+# Validation metrics kept per epoch, logged and plotted (depth: Eigen; pose: 5-frame ATE/RE,
+# the best_pose criterion and the share of snippets whose ATE scale flipped the prediction).
+_VAL_KEYS = (
+    *("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"),
+    *("ate", "re", "pose_score", "negative_scale_fraction"),
+)
 
 
 @dataclass(frozen=True)
@@ -65,9 +69,13 @@ class TrainState:
     best: dict[str, float] = field(
         default_factory=lambda: {
             "abs_rel": math.inf,
-            "ate": math.inf,
             "abs_rel_epoch": 0,
-            "ate_epoch": 0,
+            # best_pose: validation.pose_selection_score (sees direction; ATE alone does not),
+            # with the ATE and RE of that epoch
+            "pose_score": math.inf,
+            "pose_score_epoch": 0,
+            "ate": math.inf,
+            "re": math.inf,
         }
     )
     epochs: list[dict[str, float]] = field(default_factory=list)
@@ -223,7 +231,7 @@ def _save_all(
         "best": st.best,
         "extra": extra,
     }
-    for name, key in (("best_depth", "abs_rel"), ("best_pose", "ate")):
+    for name, key in (("best_depth", "abs_rel"), ("best_pose", "pose_score")):
         if improved[key]:
             save_checkpoint(checkpoint_path(paths.checkpoint_dir, name), optimizer=None, **common)
     save_checkpoint(checkpoint_path(paths.checkpoint_dir, "last"), optimizer=optimizer, **common)
@@ -244,14 +252,14 @@ def _open_inputs(
 
 
 def _epoch_record(
-    epoch: int, train_means: dict[str, float], val: dict[str, float], baseline: dict[str, float]
+    epoch: int, train_means: dict[str, float], val: dict[str, float], baselines: dict[str, float]
 ) -> dict[str, float]:
     record = {"epoch": float(epoch)}
     record.update(
         {f"train_{k}" if not k.startswith("loss") else k: v for k, v in train_means.items()}
     )
     record.update({k: float(val[k]) for k in _VAL_KEYS})
-    record["baseline_abs_rel"] = float(baseline["abs_rel"])
+    record.update(baselines)  # Validator.baseline_metrics (baseline_abs_rel, static_ate, ...)
     return record
 
 
@@ -309,13 +317,16 @@ def train(
     )
     # epoch_size 0: one pass over the training groups per epoch (upstream's --epoch-size 0).
     iterations = tp.epoch_size or max(1, len(dataset) // tp.batch_size)
-    validator = Validator(val_seqs, params, scene, cache)
+    validator = Validator(val_seqs, params, scene, cache, train_sequences=train_seqs)
     baseline = validator.constant_baseline
+    baselines = validator.baseline_metrics()
     print(
         f"train {scene}: {len(dataset)} training groups from {len(train_seqs)} sequences, "
         f"{baseline['n_images']} validation frames from {len(val_seqs)} sequences, "
-        f"device {device}; "
-        f"constant-depth baseline AbsRel {baseline['abs_rel']:.4f}"
+        f"device {device}; baselines: AbsRel constant {baseline['abs_rel']:.4f}, layout prior "
+        f"{baselines['layout_prior_abs_rel']:.4f}; ATE/RE static {baselines['static_ate']:.4f}/"
+        f"{baselines['static_re']:.4f}, constant velocity "
+        f"{baselines['constant_velocity_ate']:.4f}/{baselines['constant_velocity_re']:.4f}"
     )
 
     tags = {
@@ -376,28 +387,35 @@ def train(
             st.metrics = {k: float(v) for k, v in val.items()}
             improved = {
                 "abs_rel": val["abs_rel"] < st.best["abs_rel"],
-                "ate": val["ate"] < st.best["ate"],
+                # .get: a last.pt written before the pose score existed has no such key
+                "pose_score": val["pose_score"] < st.best.get("pose_score", math.inf),
             }
             if improved["abs_rel"]:
                 st.best.update(abs_rel=float(val["abs_rel"]), abs_rel_epoch=st.epoch)
-            if improved["ate"]:
-                st.best.update(ate=float(val["ate"]), ate_epoch=st.epoch)
-            record = _epoch_record(st.epoch, means, val, baseline)
+            if improved["pose_score"]:
+                st.best.update(
+                    pose_score=float(val["pose_score"]),
+                    pose_score_epoch=st.epoch,
+                    ate=float(val["ate"]),
+                    re=float(val["re"]),
+                )
+            record = _epoch_record(st.epoch, means, val, baselines)
             st.epochs.append(record)
             _save_all(paths, model, optimizer, params, st, improved, fingerprints)
             run.log_metrics({f"val/{k}": float(val[k]) for k in _VAL_KEYS}, step=st.epoch)
-            run.log_metrics({"val/baseline_abs_rel": float(baseline["abs_rel"])}, step=st.epoch)
+            run.log_metrics({f"val/{k}": v for k, v in baselines.items()}, step=st.epoch)
             _log_val_images(run, validator, model, scene, st.epoch)
             line = (
                 f"epoch {st.epoch}/{tp.epochs}: loss {means.get('loss', float('nan')):.4f}  "
                 f"val AbsRel {val['abs_rel']:.4f} (constant {baseline['abs_rel']:.4f})  "
-                f"a1 {val['a1']:.3f}  ATE {val['ate']:.4f}  RE {val['re']:.4f}"
+                f"a1 {val['a1']:.3f}  ATE {val['ate']:.4f}  RE {val['re']:.4f} "
+                f"(static {baselines['static_ate']:.4f} / {baselines['static_re']:.4f})"
             )
             (epoch_bar.write if progress else print)(line)
             if stop_after_epoch is not None and st.epoch >= stop_after_epoch:
                 return {}
         epoch_bar.close()
-        result = _final_metrics(scene, params, st, baseline)
+        result = _final_metrics(scene, params, st, validator)
         write_json(paths.metrics_path, result)
         loss_label = (
             "scale-invariant log loss" if tp.mode == "supervised" else "training loss (Eq. 3)"
@@ -415,7 +433,9 @@ def train(
                 run.log_artifact(path, "checkpoints")
         run.log_artifact(paths.metrics_path)
         run.log_artifact(paths.figure_path)
-        run.set_tags({"beats_constant_baseline": result["beats_constant_baseline"]})
+        run.set_tags(
+            {k: result[k] for k in result if k.startswith("beats_")}  # constant, layout, pose
+        )
     _print_summary(scene, result, paths, time.monotonic() - started)
     return result
 
@@ -435,11 +455,12 @@ def _log_val_images(
 
 
 def _final_metrics(
-    scene: str, params: Params, st: TrainState, baseline: dict[str, float]
+    scene: str, params: Params, st: TrainState, validator: Validator
 ) -> dict[str, Any]:
+    baseline = validator.constant_baseline
     final = dict(st.epochs[-1]) if st.epochs else {}
-    final.pop("epoch", None)
-    final.pop("baseline_abs_rel", None)
+    for key in ("epoch", *validator.baseline_metrics()):
+        final.pop(key, None)  # the baselines have their own sections below
     return {
         "scene": scene,
         "mode": params.train.mode,
@@ -451,12 +472,14 @@ def _final_metrics(
         "beats_constant_baseline": bool(final.get("abs_rel", math.inf) < baseline["abs_rel"]),
         # 1 − AbsRel / baseline AbsRel: how much better than "no structure" (0 = the same).
         "abs_rel_gain_over_baseline": 1.0 - final.get("abs_rel", math.inf) / baseline["abs_rel"],
+        **validator.verdicts(final),  # layout prior, pose baselines and beats_* flags
     }
 
 
 def _print_summary(scene: str, result: dict[str, Any], paths: TrainPaths, seconds: float) -> None:
     final, best, base = result["final"], result["best"], result["constant_baseline"]
     verdict = "beats" if result["beats_constant_baseline"] else "DOES NOT beat"
+    layout, pose = result["layout_prior"], result["pose_baselines"]
     print(
         f"\ntrain {scene} done: {result['epochs']} epochs, {result['global_step']} iterations, "
         f"{seconds:.0f} s\n"
@@ -464,8 +487,16 @@ def _print_summary(scene: str, result: dict[str, Any], paths: TrainPaths, second
         f"ATE {final['ate']:.4f}  RE {final['re']:.4f}\n"
         f"  constant-depth baseline AbsRel {base['abs_rel']:.4f}  a1 {base['a1']:.3f} -> the model "
         f"{verdict} it (AbsRel {100 * result['abs_rel_gain_over_baseline']:+.1f}% better)\n"
+        f"  layout prior AbsRel {layout['abs_rel']:.4f} -> beaten: {result['beats_layout_prior']}\n"
+        f"  static ATE {pose['static']['ate_mean']:.4f} RE {pose['static']['re_mean']:.4f}, "
+        f"constant velocity ATE {pose['constant_velocity']['ate_mean']:.4f} "
+        f"RE {pose['constant_velocity']['re_mean']:.4f} -> static beaten (ATE and RE): "
+        f"{result['beats_static_pose']}, constant velocity beaten (ATE): "
+        f"{result['beats_constant_velocity_ate']}\n"
         f"  best AbsRel {best['abs_rel']:.4f} (epoch {int(best['abs_rel_epoch'])}), "
-        f"best ATE {best['ate']:.4f} (epoch {int(best['ate_epoch'])})\n"
+        f"best pose score {best.get('pose_score', math.nan):.3f} (static 2; epoch "
+        f"{int(best.get('pose_score_epoch', 0))}: ATE {best['ate']:.4f} "
+        f"RE {best.get('re', math.nan):.4f})\n"
         f"  checkpoints in {paths.checkpoint_dir}, metrics {paths.metrics_path}, "
         f"curves {paths.figure_path}"
     )

@@ -1,5 +1,15 @@
 """Per-epoch validation: depth against GT (Eigen metrics), 5-frame pose ATE/RE, and the
-median-scaled constant-depth baseline on the same frames.
+baselines a learned model must beat, on the same frames and snippets.
+
+Depth baselines: the median-scaled constant depth and the layout prior (the per-row median of
+the *training* split's GT depth, :func:`thermodepth.metrics.layout_prior`). Pose baselines: a
+static camera and a constant-velocity model (the mean training step,
+:func:`thermodepth.predict.pose_baseline_steps`).
+
+``best_pose.pt`` is chosen by :func:`pose_selection_score`, not by ATE alone: the least-squares
+ATE scale may be negative, so a reversed trajectory scores a near-zero ATE (measured on
+indoor_val1: 0.0003 against 0.026 for a static camera) and only RE — or an ATE whose scale may
+not flip the prediction — sees the direction.
 
 Everything goes through the shared prediction and metric code (:mod:`thermodepth.predict`,
 :mod:`thermodepth.metrics`) that the eval stages use, so a validation number means the same as
@@ -8,27 +18,58 @@ an evaluation number on other frames.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 
 from thermodepth.data.processed import ProcessedSequence
 from thermodepth.mapcache import MappingCache
-from thermodepth.metrics import NoValidPixelsError, depth_errors, mean_depth_errors, pose_errors
+from thermodepth.metrics import (
+    NoValidPixelsError,
+    depth_errors,
+    layout_prior,
+    mean_depth_errors,
+    snippet_summary,
+)
 from thermodepth.params import Params
 from thermodepth.predict import (
-    chain_relative_poses,
+    POSE_BASELINES,
     consecutive_relative_poses,
-    poses_relative_to_first,
+    constant_relative_poses,
+    pose_baseline_steps,
     predict_depth,
-    snippet_windows,
+    snippet_pairs,
 )
 
 # SfMLearner's 5-frame snippets (the paper's Table II protocol). A constant rather than
 # eval.pose_snippet, so that editing eval.* never retrains (only the depth caps are shared).
 VAL_POSE_SNIPPET = 5
+
+
+def pose_selection_score(pose: Mapping[str, float], static: Mapping[str, float]) -> float:
+    """The ``best_pose`` criterion (lower is better): ``ATE⁺ / ATE_static + RE / RE_static``.
+
+    ``pose`` and ``static`` are :func:`~thermodepth.metrics.snippet_summary` results of the model
+    and of the static camera on the *same* snippets. ``ATE⁺`` is ``ate_nonneg_mean``, the ATE
+    whose least-squares scale may not be negative: a snippet predicted backwards scores no better
+    than no motion. Normalizing by the static camera makes the two terms unitless and comparable
+    across scenes (metres and radians otherwise; outdoor steps are ~10× indoor ones); the static
+    camera scores exactly 2, a perfect prediction 0. Why not ATE alone: a reversed trajectory
+    scores ATE ≈ 0 through a negative scale. Why not RE alone: outdoor motion is mostly
+    translation, whose direction RE cannot see. With ATE⁺ a fully reversed prediction scores
+    1 + ≈2 = 3 (rotation errors double), worse than standing still.
+    """
+
+    def term(value: float, reference: float) -> float:
+        # a validation set without motion (reference 0) cannot normalize: use the raw error
+        return value / reference if reference > 0 else value
+
+    return term(pose["ate_nonneg_mean"], static["ate_mean"]) + term(
+        pose["re_mean"], static["re_mean"]
+    )
 
 
 @dataclass(frozen=True)
@@ -43,13 +84,16 @@ class ValidationImage:
 
 
 class Validator:
-    """Validation over the ``val_<scene>`` sequences.
+    """Validation over the ``val_<scene>`` sequences, with baselines from the training split.
 
     Depth: every frame of every validation sequence, Eigen metrics after per-image median
     scaling, caps ``eval.min_depth`` / ``eval.max_depth[scene]``. Pose: all 5-frame
     (:data:`VAL_POSE_SNIPPET`) windows of consecutive frames, ATE/RE as SfMLearner.
     The constant baseline predicts one depth everywhere; after median scaling it is
     ``median(gt)`` per image — what a network that learned nothing about structure scores.
+    The layout prior (:attr:`layout_prior`, from ``train_sequences``' GT) is what a network that
+    learned the average scene layout but nothing from the image scores. The pose baselines
+    (:attr:`pose_baselines`) are scored on the same snippets as the model.
     """
 
     def __init__(
@@ -58,6 +102,8 @@ class Validator:
         params: Params,
         scene: str,
         cache: MappingCache | None = None,
+        *,
+        train_sequences: Sequence[ProcessedSequence],
     ) -> None:
         if not sequences:
             raise ValueError(f"validation: no val_{scene} sequences")
@@ -67,7 +113,18 @@ class Validator:
         self.max_depth = params.eval.max_depth[scene]
         self.snippet = VAL_POSE_SNIPPET
         self.images = self._pick_images(cache, params.train.num_val_images)
-        self.constant_baseline = self._constant_baseline()
+        self.constant_baseline = self._depth_baseline(np.ones_like)
+        self.layout_prior = layout_prior(train_sequences, self.min_depth, self.max_depth)
+        self.layout_baseline = self._depth_baseline(lambda gt: self.layout_prior)
+        steps = pose_baseline_steps([s.poses for s in train_sequences])
+        self.pose_baselines = {
+            name: self._pose_summary(
+                lambda seq, step=steps[name]: constant_relative_poses(step, len(seq))
+            )
+            for name in POSE_BASELINES
+        }
+        for summary in self.pose_baselines.values():
+            summary["pose_score"] = pose_selection_score(summary, self.pose_baselines["static"])
 
     def _errors(self, gt: np.ndarray, pred: np.ndarray) -> dict[str, float] | None:
         try:
@@ -75,12 +132,13 @@ class Validator:
         except NoValidPixelsError:
             return None  # a frame with no GT in range (e.g. all sky) says nothing about depth
 
-    def _constant_baseline(self) -> dict[str, float]:
+    def _depth_baseline(self, predict: Callable[[np.ndarray], np.ndarray]) -> dict[str, float]:
+        """Mean errors of an image-free prediction ``predict(gt)`` on every validation frame."""
         rows = []
         for seq in self.sequences:
             for i in range(len(seq)):
                 gt = seq.read_depth(i)
-                row = self._errors(gt, np.ones_like(gt))
+                row = self._errors(gt, predict(gt))
                 if row is not None:
                     rows.append(row)
         if not rows:
@@ -89,6 +147,51 @@ class Validator:
                 "validation frame"
             )
         return mean_depth_errors(rows)
+
+    def _pose_summary(
+        self, relative: Callable[[ProcessedSequence], np.ndarray]
+    ) -> dict[str, float]:
+        """:func:`snippet_summary` of ``relative(seq) -> [N − 1, 4, 4]`` over every sequence."""
+        pairs = [
+            pair
+            for seq in self.sequences
+            if len(seq) >= self.snippet
+            for pair in snippet_pairs(seq.poses, relative(seq), self.snippet)
+        ]
+        return snippet_summary(pairs)
+
+    def baseline_metrics(self) -> dict[str, float]:
+        """The baselines' headline numbers, flat (logged per epoch, kept in the history)."""
+        out = {
+            "baseline_abs_rel": float(self.constant_baseline["abs_rel"]),
+            "layout_prior_abs_rel": float(self.layout_baseline["abs_rel"]),
+        }
+        for name, pose in self.pose_baselines.items():
+            out[f"{name}_ate"] = float(pose["ate_mean"])
+            out[f"{name}_re"] = float(pose["re_mean"])
+            out[f"{name}_pose_score"] = float(pose["pose_score"])
+        return out
+
+    def verdicts(self, final: Mapping[str, float]) -> dict[str, Any]:
+        """The baselines and whether the ``final`` validation metrics (of :meth:`run`) beat them.
+
+        Pose: beating the static camera needs both ATE and RE below its own; beating constant
+        velocity, ATE below its own (the issue's bar for the test sequences).
+        """
+        nan = float("nan")
+        abs_rel, ate, re = (float(final.get(k, nan)) for k in ("abs_rel", "ate", "re"))
+        static, velocity = self.pose_baselines["static"], self.pose_baselines["constant_velocity"]
+        return {
+            "layout_prior": {k: float(v) for k, v in self.layout_baseline.items()},
+            "beats_layout_prior": bool(abs_rel < self.layout_baseline["abs_rel"]),
+            "abs_rel_gain_over_layout_prior": 1.0 - abs_rel / self.layout_baseline["abs_rel"],
+            "pose_baselines": {
+                name: {k: float(v) for k, v in pose.items()}
+                for name, pose in self.pose_baselines.items()
+            },
+            "beats_static_pose": bool(ate < static["ate_mean"] and re < static["re_mean"]),
+            "beats_constant_velocity_ate": bool(ate < velocity["ate_mean"]),
+        }
 
     def _pick_images(self, cache: MappingCache | None, count: int) -> list[ValidationImage]:
         """``count`` targets spread evenly over the validation groups of the mapping cache."""
@@ -123,12 +226,14 @@ class Validator:
 
         Returns:
             ``abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3`` (+ ``ratio_median``, ``ratio_std``,
-            ``n_images``), ``ate``, ``re`` and ``n_snippets``.
+            ``n_images``); pose: ``ate``, ``re`` (means over the snippets), ``ate_nonneg``,
+            ``negative_scale_fraction``, ``n_snippets`` (see
+            :func:`~thermodepth.metrics.snippet_summary`) and ``pose_score``
+            (:func:`pose_selection_score`, the ``best_pose`` criterion).
         """
         model.eval()
         rows = []
-        ates: list[float] = []
-        res: list[float] = []
+        relative: dict[str, np.ndarray] = {}
         for seq in self.sequences:
             raws = seq.thermal_stack()  # read once, kept for the next epochs
             preds = predict_depth(model, raws, self.params)
@@ -137,17 +242,15 @@ class Validator:
                 if row is not None:
                     rows.append(row)
             if len(seq) >= self.snippet:
-                relative = consecutive_relative_poses(model, raws, self.params)
-                for window in snippet_windows(len(seq), self.snippet):
-                    pred_poses = chain_relative_poses(relative[window.start : window.stop - 1])
-                    gt_poses = poses_relative_to_first(seq.poses[window.start : window.stop])
-                    ate, re = pose_errors(gt_poses, pred_poses[:, :3])
-                    ates.append(ate)
-                    res.append(re)
+                relative[seq.name] = consecutive_relative_poses(model, raws, self.params)
         out = mean_depth_errors(rows)
-        out["ate"] = float(np.mean(ates)) if ates else float("nan")
-        out["re"] = float(np.mean(res)) if res else float("nan")
-        out["n_snippets"] = len(ates)
+        pose = self._pose_summary(lambda seq: relative[seq.name])
+        out["ate"] = pose["ate_mean"]
+        out["re"] = pose["re_mean"]
+        out["ate_nonneg"] = pose["ate_nonneg_mean"]
+        out["negative_scale_fraction"] = pose["negative_scale_fraction"]
+        out["n_snippets"] = pose["n_snippets"]
+        out["pose_score"] = pose_selection_score(pose, self.pose_baselines["static"])
         return out
 
     @torch.no_grad()
