@@ -38,11 +38,20 @@ mapping:                    # group-wise thermal mapping cache (stage: map)
   interval: 5               # frames between target and each reference, after subsampling (upstream: 5)
   workers: 2                # parallel processes over sequences (does not change the cache: no DVC param)
 
-model:                      # shared-encoder depth and pose networks
+model:                      # depth and pose networks (docs/upstream.md: pose network switches)
   encoder: resnet18         # resnet18 (paper) | resnet50
   pretrained_weights: null  # optional local torchvision-format ImageNet state dict (.pth); never downloaded
   input_mean: 0.45          # network input = (raw / 2^14 - input_mean) / input_std
   input_std: 0.225         # (one mean/std for the single thermal channel)
+  # pose_net (paper Sec. V-A: shared encoder + Monodepth2 pose decoder, either of the first two fits):
+  #   squeeze_each = shared encoder, each frame's deepest map squeezed 512->256, then concatenated (Monodepth2's own "shared"; 1.90M params) |
+  #   concat_squeeze = shared encoder, both frames' maps concatenated, then one 1024->256 squeeze (upstream code's DispPoseResNet; 1.44M) |
+  #   separate_encoder = own ResNet with the 2 frames stacked at conv1, early fusion (SC-SfMLearner; upstream's unused PoseResNet; 12.49M)
+  pose_net: squeeze_each
+  pose_scale: 0.01          # pose vector = pose_scale * raw decoder output (Monodepth2 / upstream: 0.01)
+  encoder_bn_updates: once  # once = each frame updates the shared encoder's batch-norm running stats once per step (3x) |
+                            #   upstream = 11x per step in upstream's order (3 depth + 8 pose passes; replayed without gradient).
+                            #   Training outputs and gradients are identical; only eval-mode networks differ. No effect with separate_encoder
 
 loss:                       # self-supervised loss, Eq. (3)-(9)
   ssim_weight: 0.85         # gamma in Eq. (4)
@@ -73,6 +82,7 @@ train:                      # training loop (stage: train); paper setup: profile
   max_scale_crop: 0.15      # random scale-crop up to this fraction (upstream: 15%)
   num_workers: 0            # DataLoader workers (0: in-process; fastest on 2 cores; results do not depend on it)
   num_val_images: 3         # validation frames in the per-epoch MLflow panel (raw, mapped, predicted, GT)
+  pose_lr_scale: 1.0        # Adam lr of the pose-only parameters (pose decoder, separate pose encoder) = lr * this (upstream: 1, one group)
 
 eval:                       # depth and pose evaluation (stages: eval_depth, eval_pose)
   min_depth: 1.0e-3         # Eigen min depth

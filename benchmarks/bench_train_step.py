@@ -44,8 +44,8 @@ def _recompute_group(
     return GroupPrediction(
         tgt_disps=net(tgt),
         ref_disps=[net(r) for r in refs],
-        poses=[net.pose(net.encode(tgt), net.encode(r)) for r in refs],
-        poses_inv=[net.pose(net.encode(r), net.encode(tgt)) for r in refs],
+        poses=[net.pose(tgt, r) for r in refs],  # no features given: encodes both frames
+        poses_inv=[net.pose(r, tgt) for r in refs],
     )
 
 

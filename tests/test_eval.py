@@ -302,8 +302,7 @@ def test_consecutive_relative_poses_uses_pose_tgt_ref_order(checkpoints: Path) -
         predict.prepare_inputs(raws, H, W, params.model.input_mean, params.model.input_std)
     )
     with torch.no_grad():
-        f1, f2 = model.encode(x[1:2]), model.encode(x[2:3])
-        expected = pose_vec2mat(model.pose(f1, f2))[0].double().numpy()  # pose(tgt=1, ref=2)
+        expected = pose_vec2mat(model.pose(x[1:2], x[2:3]))[0].double().numpy()  # tgt 1, ref 2
     np.testing.assert_allclose(rel[1], expected, rtol=1e-4, atol=1e-6)
 
 

@@ -1,11 +1,24 @@
-"""Shared-encoder depth and pose networks (paper Sec. V-A).
+"""Depth and pose networks (paper Sec. V-A) and the pose-network variants compared in issue 11.
 
-A ResNet18 (or ResNet50) encoder modified for one input channel feeds Monodepth2's depth decoder
-and Monodepth2's pose decoder (the shared-encoder variant: the two frames' deepest features are
-squeezed and concatenated). :class:`DepthPoseNet` owns all three and exposes them as plain
-methods, so a training step computes each frame's features once and reuses them for depth and
-pose (:meth:`DepthPoseNet.predict_group`). Upstream ran the encoder 11 times per 3-frame group;
-reusing the features is the same math (same outputs and gradients) and about twice as fast.
+A ResNet18 (or ResNet50) encoder modified for one input channel feeds Monodepth2's depth decoder.
+The pose network is selected by ``model.pose_net`` (:data:`POSE_NETS`):
+
+- ``squeeze_each``: the shared encoder's deepest map of each frame is squeezed 512→256 by the
+  same 1×1 conv, the two are concatenated (512 channels) and Monodepth2's pose convs follow.
+- ``concat_squeeze``: the paper's shared-encoder design as the official ThermalMonoDepth code
+  builds it (``DispPoseResNet``): both frames' deepest maps are concatenated (1024 channels) and
+  squeezed once, 1024→256.
+- ``separate_encoder``: early fusion (SC-SfMLearner / ThermalMonoDepth ``PoseResNet``): a pose
+  network of its own, a ResNet whose ``conv1`` takes the two frames stacked as 2 channels,
+  followed by Monodepth2's pose decoder. The depth encoder gets no gradient from the pose.
+
+:class:`DepthPoseNet` owns the networks and exposes depth and pose as plain methods, so a
+training step computes each frame's depth-encoder features once and reuses them for depth and
+(shared-encoder heads) pose (:meth:`DepthPoseNet.predict_group`). Upstream ran the shared encoder
+11 times per 3-frame group; reusing the features is the same math (same outputs and gradients)
+and about twice as fast. Only the batch-norm running statistics differ (3 updates per step
+instead of 11); ``model.encoder_bn_updates: upstream`` applies the 8 missing updates to
+reproduce upstream's statistics (:func:`replay_upstream_bn_updates`).
 
 The ResNet is written here because torchvision does not install beside the CPU torch wheel; its
 parameter names match torchvision's so a local torchvision-format ImageNet state dict loads
@@ -14,18 +27,21 @@ directly (:func:`load_imagenet_weights`). Nothing is ever downloaded.
 Example:
     >>> import torch
     >>> from thermodepth.params import ModelParams
-    >>> p = ModelParams("resnet18", pretrained_weights=None, input_mean=0.45, input_std=0.225)
+    >>> p = ModelParams("resnet18", pretrained_weights=None, input_mean=0.45, input_std=0.225,
+    ...                 pose_net="concat_squeeze", pose_scale=0.01, encoder_bn_updates="once")
     >>> net = DepthPoseNet(p).eval()
-    >>> feats = net.encode(torch.zeros(2, 1, 64, 80))
+    >>> img = torch.zeros(2, 1, 64, 80)
+    >>> feats = net.encode(img)
     >>> [tuple(d.shape) for d in net.depth(feats)]
     [(2, 1, 64, 80), (2, 1, 32, 40), (2, 1, 16, 20), (2, 1, 8, 10)]
-    >>> tuple(net.pose(feats, feats).shape)
+    >>> tuple(net.pose(img, img, feats, feats).shape)
     (2, 6)
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,8 +55,10 @@ from thermodepth.params import ModelParams
 # Disparity = DISP_ALPHA · sigmoid + DISP_BETA, as SC-SfMLearner's DispResNet (depth ∈ [0.1, 100]).
 DISP_ALPHA = 10.0
 DISP_BETA = 0.01
-# Monodepth2's PoseDecoder scales its raw output by 0.01 so initial poses are near identity.
-POSE_SCALE = 0.01
+# model.pose_net values; see the module docstring. The first two share the depth encoder.
+POSE_NETS: tuple[str, ...] = ("squeeze_each", "concat_squeeze", "separate_encoder")
+# Monodepth2's pose decoder width (channels after the squeeze and in the pose convs).
+POSE_DECODER_CH = 256
 NUM_DEPTH_SCALES = 4
 # Height and width must be multiples of this so that scale s has exactly H/2^s × W/2^s pixels.
 SIZE_MULTIPLE = 2 ** (NUM_DEPTH_SCALES - 1)
@@ -102,18 +120,21 @@ def _downsample(in_ch: int, out_ch: int, stride: int) -> nn.Sequential | None:
 
 
 class ResNetEncoder(nn.Module):
-    """ResNet trunk with a single-channel ``conv1``, returning Monodepth2's 5 feature maps.
+    """ResNet trunk with an ``in_channels``-channel ``conv1``, returning Monodepth2's 5 maps.
 
+    ``in_channels`` is 1 for the depth encoder (one thermal frame) and 2 for the early-fusion
+    pose encoder (two frames stacked, Monodepth2's ``ResNetMultiImageInput``).
     Parameter names are torchvision's (``conv1``, ``bn1``, ``layer1.0.conv1`` …) without ``fc``.
     """
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, in_channels: int = 1) -> None:
         super().__init__()
         if name not in _RESNET_SPECS:
             raise ValueError(f"unknown encoder {name!r}; expected one of {sorted(_RESNET_SPECS)}")
         kind, blocks = _RESNET_SPECS[name]
         block: type[BasicBlock] | type[Bottleneck] = BasicBlock if kind == "basic" else Bottleneck
-        self.conv1 = nn.Conv2d(1, 64, 7, 2, 3, bias=False)
+        self.in_channels = in_channels
+        self.conv1 = nn.Conv2d(in_channels, 64, 7, 2, 3, bias=False)
         self.bn1 = nn.BatchNorm2d(64)
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(3, 2, 1)
@@ -136,7 +157,7 @@ class ResNetEncoder(nn.Module):
                 nn.init.zeros_(m.bias)
 
     def forward(self, img: Tensor) -> list[Tensor]:
-        """``img [B, 1, H, W]`` → 5 maps at strides 2, 4, 8, 16, 32 (Monodepth2 order)."""
+        """``img [B, C, H, W]`` → 5 maps at strides 2, 4, 8, 16, 32 (Monodepth2 order)."""
         f0 = self.relu(self.bn1(self.conv1(img)))
         f1 = self.layer1(self.maxpool(f0))
         f2 = self.layer2(f1)
@@ -150,8 +171,12 @@ def load_imagenet_weights(encoder: ResNetEncoder, path: str | Path) -> None:
     ``conv1`` is converted from RGB to one channel by **summing** over the colour axis: a grey
     image fed as three identical, identically normalized channels gives exactly the response
     ``Σ_c w_c · x``, so the sum keeps conv1's activation scale — and with it the pretrained
-    ``bn1`` running statistics — matched; the mean would shrink it 3×. ``fc.*`` is ignored and
-    ``num_batches_tracked`` may be absent (torchvision's published files predate that buffer).
+    ``bn1`` running statistics — matched; the mean would shrink it 3×. For an encoder of ``n``
+    stacked frames (the early-fusion pose encoder, ``n = 2``) that one-channel kernel is
+    repeated per frame and divided by ``n``, as Monodepth2 does, so ``n`` identical frames give
+    the same response again. (Upstream's 1-channel conversion takes the RGB *mean*, then the
+    same ``/ n``.) ``fc.*`` is ignored and ``num_batches_tracked`` may be absent (torchvision's
+    published files predate that buffer).
 
     Raises:
         ValueError: naming the file and the offending key when the file is missing, is not a
@@ -170,7 +195,9 @@ def load_imagenet_weights(encoder: ResNetEncoder, path: str | Path) -> None:
     target = encoder.state_dict()
     if "conv1.weight" in source and source["conv1.weight"].dim() == 4:
         w = source["conv1.weight"]
-        source["conv1.weight"] = w.sum(dim=1, keepdim=True) if w.shape[1] == 3 else w
+        if w.shape[1] == 3:
+            n = encoder.in_channels
+            source["conv1.weight"] = w.sum(dim=1, keepdim=True).repeat(1, n, 1, 1) / n
     unexpected = sorted(set(source) - set(target))
     if unexpected:
         raise ValueError(
@@ -255,20 +282,34 @@ class DepthDecoder(nn.Module):
 
 
 class PoseDecoder(nn.Module):
-    """Monodepth2 pose decoder, shared-encoder variant (two frames' squeezed features stacked)."""
+    """Monodepth2 pose decoder: a shared 1×1 squeeze, two 3×3 convs, a 1×1 conv to 6 values.
 
-    def __init__(self, num_ch_enc: Sequence[int]) -> None:
+    Args:
+        squeeze_in: channels of each input map (512: one frame's deepest ResNet18 map;
+            1024: two frames' maps concatenated).
+        num_inputs: maps squeezed separately and concatenated after the squeeze (Monodepth2's
+            ``num_input_features``): 2 for ``squeeze_each``, 1 otherwise.
+        scale: the raw output is multiplied by it (``model.pose_scale``; Monodepth2's 0.01 keeps
+            the initial poses near identity).
+    """
+
+    def __init__(self, squeeze_in: int, num_inputs: int, scale: float) -> None:
         super().__init__()
-        self.squeeze = nn.Conv2d(num_ch_enc[-1], 256, 1)
-        self.pose0 = nn.Conv2d(2 * 256, 256, 3, 1, 1)
-        self.pose1 = nn.Conv2d(256, 256, 3, 1, 1)
-        self.pose2 = nn.Conv2d(256, 6, 1)
+        ch = POSE_DECODER_CH
+        self.num_inputs = num_inputs
+        self.scale = scale
+        self.squeeze = nn.Conv2d(squeeze_in, ch, 1)
+        self.pose0 = nn.Conv2d(num_inputs * ch, ch, 3, 1, 1)
+        self.pose1 = nn.Conv2d(ch, ch, 3, 1, 1)
+        self.pose2 = nn.Conv2d(ch, 6, 1)
 
-    def forward(self, deepest_tgt: Tensor, deepest_ref: Tensor) -> Tensor:
-        """Stride-32 maps of tgt and ref → ``[B, 6]`` pose vector of ``ref_T_tgt``."""
-        x = torch.cat([F.relu(self.squeeze(deepest_tgt)), F.relu(self.squeeze(deepest_ref))], 1)
+    def forward(self, maps: Sequence[Tensor]) -> Tensor:
+        """``num_inputs`` maps ``[B, squeeze_in, h, w]`` → ``[B, 6]`` (spatial mean of pose2)."""
+        if len(maps) != self.num_inputs:
+            raise ValueError(f"PoseDecoder: expected {self.num_inputs} maps, got {len(maps)}")
+        x = torch.cat([F.relu(self.squeeze(m)) for m in maps], 1)
         x = F.relu(self.pose1(F.relu(self.pose0(x))))
-        return POSE_SCALE * self.pose2(x).mean(dim=(2, 3))
+        return self.scale * self.pose2(x).mean(dim=(2, 3))
 
 
 @dataclass
@@ -299,31 +340,67 @@ class GroupPrediction:
         return [[1.0 / d for d in disps] for disps in self.ref_disps]
 
 
+def _check_frame(name: str, img: Tensor) -> None:
+    if img.dim() != 4 or img.shape[1] != 1:
+        raise ValueError(f"{name}: expected shape [B, 1, H, W], got {list(img.shape)}")
+    if img.shape[2] % SIZE_MULTIPLE or img.shape[3] % SIZE_MULTIPLE:
+        raise ValueError(
+            f"{name}: height and width must be multiples of {SIZE_MULTIPLE}, got {list(img.shape)}"
+        )
+
+
 class DepthPoseNet(nn.Module):
-    """Shared encoder with depth and pose heads; depth and pose are plain methods.
+    """Depth encoder and decoder plus the pose network of ``params.pose_net``.
+
+    Modules (state-dict prefixes): ``encoder`` (depth encoder, shared with the pose head unless
+    ``pose_net`` is ``separate_encoder``), ``depth_decoder``, ``pose_decoder`` and, for
+    ``separate_encoder`` only, ``pose_encoder`` (2-channel input). ``squeeze_each`` has the
+    parameter names of the networks trained before the switch existed.
 
     Args:
         params: ``model`` section of params.yaml.
-        load_pretrained: read ``params.pretrained_weights`` (if set). Pass ``False`` when the
-            weights come from a checkpoint next, so the ImageNet file need not exist then.
+        load_pretrained: read ``params.pretrained_weights`` (if set) into the depth encoder and
+            the pose encoder. Pass ``False`` when the weights come from a checkpoint next, so
+            the ImageNet file need not exist then.
     """
 
     def __init__(self, params: ModelParams, *, load_pretrained: bool = True) -> None:
         super().__init__()
+        if params.pose_net not in POSE_NETS:
+            raise ValueError(f"unknown pose_net {params.pose_net!r}; expected one of {POSE_NETS}")
+        self.pose_net = params.pose_net
+        self.encoder_bn_updates = params.encoder_bn_updates
         self.encoder = ResNetEncoder(params.encoder)
+        self.depth_decoder = DepthDecoder(self.encoder.num_ch_enc)
+        deepest = self.encoder.num_ch_enc[-1]
+        self.pose_encoder: ResNetEncoder | None = None
+        if self.pose_net == "squeeze_each":
+            self.pose_decoder = PoseDecoder(deepest, 2, params.pose_scale)
+        elif self.pose_net == "concat_squeeze":
+            self.pose_decoder = PoseDecoder(2 * deepest, 1, params.pose_scale)
+        else:  # separate_encoder
+            self.pose_encoder = ResNetEncoder(params.encoder, in_channels=2)
+            self.pose_decoder = PoseDecoder(deepest, 1, params.pose_scale)
         if load_pretrained and params.pretrained_weights is not None:
             load_imagenet_weights(self.encoder, params.pretrained_weights)
-        self.depth_decoder = DepthDecoder(self.encoder.num_ch_enc)
-        self.pose_decoder = PoseDecoder(self.encoder.num_ch_enc)
+            if self.pose_encoder is not None:
+                load_imagenet_weights(self.pose_encoder, params.pretrained_weights)
+
+    @property
+    def shares_encoder(self) -> bool:
+        """Whether the pose head reads the depth encoder's features (not ``separate_encoder``)."""
+        return self.pose_encoder is None
+
+    def pose_parameters(self) -> list[nn.Parameter]:
+        """Parameters used only by the pose (decoder, and the pose encoder when separate)."""
+        modules: list[nn.Module] = [self.pose_decoder]
+        if self.pose_encoder is not None:
+            modules.append(self.pose_encoder)
+        return [p for m in modules for p in m.parameters()]
 
     def encode(self, img: Tensor) -> list[Tensor]:
         """``img [B, 1, H, W]`` (H, W multiples of 8) → 5 maps at strides 2, 4, 8, 16, 32."""
-        if img.dim() != 4 or img.shape[1] != 1:
-            raise ValueError(f"img: expected shape [B, 1, H, W], got {list(img.shape)}")
-        if img.shape[2] % SIZE_MULTIPLE or img.shape[3] % SIZE_MULTIPLE:
-            raise ValueError(
-                f"img: height and width must be multiples of {SIZE_MULTIPLE}, got {list(img.shape)}"
-            )
+        _check_frame("img", img)
         return self.encoder(img)
 
     def depth(self, features: Sequence[Tensor]) -> list[Tensor]:
@@ -332,16 +409,48 @@ class DepthPoseNet(nn.Module):
             raise ValueError(f"features: expected the 5 maps of encode(), got {len(features)}")
         return self.depth_decoder(features)
 
-    def pose(self, features_tgt: Sequence[Tensor], features_ref: Sequence[Tensor]) -> Tensor:
-        """Features of tgt and ref → ``[B, 6]`` pose vector of ``ref_T_tgt``."""
-        if len(features_tgt) != 5 or len(features_ref) != 5:
+    def pose(
+        self,
+        tgt_img: Tensor,
+        ref_img: Tensor,
+        features_tgt: Sequence[Tensor] | None = None,
+        features_ref: Sequence[Tensor] | None = None,
+    ) -> Tensor:
+        """Pose vector ``[B, 6]`` of ``ref_T_tgt`` from frames ``[B, 1, H, W]``.
+
+        ``pose(a, b)`` and ``pose(b, a)`` are separate predictions (the inputs are stacked in
+        order), as SC-SfMLearner's ``compute_pose_with_inv`` uses them.
+
+        Args:
+            tgt_img, ref_img: network inputs of the two frames.
+            features_tgt, features_ref: their :meth:`encode` maps when already computed; the
+                shared-encoder heads reuse them instead of encoding again (same result), the
+                separate pose encoder never reads them.
+        """
+        _check_frame("tgt_img", tgt_img)
+        _check_frame("ref_img", ref_img)
+        if tgt_img.shape != ref_img.shape:
+            raise ValueError(
+                f"tgt_img and ref_img differ in shape: {list(tgt_img.shape)} vs "
+                f"{list(ref_img.shape)}"
+            )
+        if self.pose_encoder is not None:  # early fusion: both frames enter conv1 together
+            return self.pose_decoder([self.pose_encoder(torch.cat([tgt_img, ref_img], 1))[-1]])
+        feats = [
+            self.encoder(img) if f is None else f
+            for img, f in ((tgt_img, features_tgt), (ref_img, features_ref))
+        ]
+        if any(len(f) != 5 for f in feats):
             raise ValueError("features_tgt, features_ref: expected the 5 maps of encode()")
-        if features_tgt[-1].shape != features_ref[-1].shape:
+        deepest_tgt, deepest_ref = feats[0][-1], feats[1][-1]
+        if deepest_tgt.shape != deepest_ref.shape:
             raise ValueError(
                 f"features_tgt and features_ref differ in shape: "
-                f"{list(features_tgt[-1].shape)} vs {list(features_ref[-1].shape)}"
+                f"{list(deepest_tgt.shape)} vs {list(deepest_ref.shape)}"
             )
-        return self.pose_decoder(features_tgt[-1], features_ref[-1])
+        if self.pose_net == "squeeze_each":
+            return self.pose_decoder([deepest_tgt, deepest_ref])
+        return self.pose_decoder([torch.cat([deepest_tgt, deepest_ref], 1)])  # concat_squeeze
 
     def forward(self, img: Tensor) -> list[Tensor]:
         """``img [B, 1, H, W]`` → disparities at all 4 scales (same type in train and eval)."""
@@ -350,15 +459,107 @@ class DepthPoseNet(nn.Module):
     def predict_group(self, tgt_img: Tensor, ref_imgs: Sequence[Tensor]) -> GroupPrediction:
         """Depth of every frame and poses in both directions, encoding each frame once.
 
+        The depth encoder runs once per frame (tgt, then the references in order); its features
+        feed the depth decoder and the shared-encoder pose heads. ``separate_encoder`` runs its
+        own encoder once per ordered pair (4 times for 2 references, as SC-SfMLearner).
+        With ``encoder_bn_updates: upstream`` (training mode, shared-encoder heads only), the
+        batch statistics of those 3 passes are recorded and blended into the running statistics
+        8 more times in the order of upstream's pose calls, so they end as after upstream's 11
+        encoder passes (:func:`replay_upstream_bn_updates`); outputs and gradients are the same.
+
         Args:
             tgt_img: ``[B, 1, H, W]`` network input of the target frame.
             ref_imgs: references, each ``[B, 1, H, W]``.
         """
-        tgt_feats = self.encode(tgt_img)
-        ref_feats = [self.encode(r) for r in ref_imgs]
+        replay = self.training and self.shares_encoder and self.encoder_bn_updates == "upstream"
+        with record_bn_batch_stats(self.encoder) if replay else nullcontext() as stats:
+            tgt_feats = self.encode(tgt_img)
+            refs = [(r, self.encode(r)) for r in ref_imgs]
+        if stats is not None:
+            replay_upstream_bn_updates(stats, len(ref_imgs))
         return GroupPrediction(
             tgt_disps=self.depth(tgt_feats),
-            ref_disps=[self.depth(f) for f in ref_feats],
-            poses=[self.pose(tgt_feats, f) for f in ref_feats],
-            poses_inv=[self.pose(f, tgt_feats) for f in ref_feats],
+            ref_disps=[self.depth(f) for _, f in refs],
+            poses=[self.pose(tgt_img, r, tgt_feats, f) for r, f in refs],
+            poses_inv=[self.pose(r, tgt_img, f, tgt_feats) for r, f in refs],
         )
+
+
+BatchStats = dict[nn.BatchNorm2d, list[tuple[Tensor, Tensor]]]
+
+
+def _blend_factor(bn: nn.BatchNorm2d, count: Tensor) -> float:
+    """Weight of a batch in a running-statistics update (``count`` batches seen, this one
+    included): ``momentum``, or PyTorch's cumulative average ``1 / count`` when it is None."""
+    return bn.momentum if bn.momentum is not None else 1.0 / float(count)
+
+
+@contextmanager
+def record_bn_batch_stats(module: nn.Module) -> Iterator[BatchStats]:
+    """Record, per training-mode ``BatchNorm2d`` call inside ``module``, the batch mean and
+    variance (``[C]`` each) that the call blended into the running statistics.
+
+    They are read off the buffers' change, ``s = (r_after − (1 − f) · r_before) / f``
+    (:func:`_blend_factor`), so they are the kernel's own values (unbiased variance
+    included) at the cost of copying ``2 · C`` numbers per call; recomputing them from the
+    activations cost a third of the three encoder passes. Hooks are removed on exit.
+    """
+    stats: BatchStats = {}
+    before: dict[nn.BatchNorm2d, tuple[Tensor, Tensor]] = {}
+
+    def pre(bn: nn.BatchNorm2d, args: tuple[Tensor, ...]) -> None:
+        if bn.training and bn.running_mean is not None and bn.running_var is not None:
+            before[bn] = (bn.running_mean.clone(), bn.running_var.clone())
+
+    def post(bn: nn.BatchNorm2d, args: tuple[Tensor, ...], out: Tensor) -> None:
+        if bn not in before:
+            return
+        mean0, var0 = before.pop(bn)
+        assert bn.running_mean is not None and bn.running_var is not None
+        assert bn.num_batches_tracked is not None
+        f = _blend_factor(bn, bn.num_batches_tracked)
+        with torch.no_grad():
+            mean = (bn.running_mean - (1.0 - f) * mean0) / f
+            var = (bn.running_var - (1.0 - f) * var0) / f
+        stats.setdefault(bn, []).append((mean, var))
+
+    handles = []
+    for bn in (m for m in module.modules() if isinstance(m, nn.BatchNorm2d)):
+        handles += [bn.register_forward_pre_hook(pre), bn.register_forward_hook(post)]
+    try:
+        yield stats
+    finally:
+        for h in handles:
+            h.remove()
+
+
+@torch.no_grad()
+def replay_upstream_bn_updates(stats: BatchStats, num_refs: int) -> None:
+    """Advance running statistics as upstream's 8 extra encoder passes per step would.
+
+    ``stats`` holds each BN's batch statistics of our passes, in order tgt, ref_1 … ref_n
+    (:func:`record_bn_batch_stats` around :meth:`DepthPoseNet.predict_group`'s encoding).
+    Upstream's step encodes tgt, ref_1 … ref_n for depth (= our passes), then for each
+    reference ``pose_net(tgt, ref)`` and ``pose_net(ref, tgt)``, each encoding its first input,
+    then its second: tgt, ref, ref, tgt. In training mode batch norm normalizes with the batch's
+    own statistics, so those passes change no output and no gradient; they only blend the same
+    per-frame batch statistics into the running statistics again, which is what this does
+    (``running ← (1 − momentum) · running + momentum · batch``, without running the encoder).
+    Equal to upstream's running statistics up to float rounding (tests/test_models.py).
+    """
+    order = [i for j in range(1, num_refs + 1) for i in (0, j, j, 0)]
+    for bn, per_pass in stats.items():
+        if len(per_pass) != num_refs + 1:
+            raise ValueError(f"expected {num_refs + 1} recorded passes, got {len(per_pass)}")
+        running_mean, running_var = bn.running_mean, bn.running_var
+        count = bn.num_batches_tracked
+        assert running_mean is not None and running_var is not None and count is not None
+        for i in order:
+            mean, var = per_pass[i]
+            count = count + 1
+            f = _blend_factor(bn, count)
+            running_mean = (1.0 - f) * running_mean + f * mean
+            running_var = (1.0 - f) * running_var + f * var
+        # New tensors, not in-place updates: this step's batch-norm backward has saved the
+        # buffers (unused in training mode, but their version counters are checked).
+        bn.running_mean, bn.running_var, bn.num_batches_tracked = running_mean, running_var, count

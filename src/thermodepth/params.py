@@ -127,15 +127,18 @@ class MappingParams:
 
 @dataclass(frozen=True)
 class ModelParams:
-    """Shared-encoder depth and pose networks (module ``thermodepth.models``)."""
+    """Depth and pose networks (module ``thermodepth.models``)."""
 
     encoder: Literal["resnet18", "resnet50"]
     pretrained_weights: str | None
     input_mean: float
     input_std: float
+    pose_net: Literal["squeeze_each", "concat_squeeze", "separate_encoder"]
+    pose_scale: float
+    encoder_bn_updates: Literal["once", "upstream"]
 
     def __post_init__(self) -> None:
-        _positive(input_std=self.input_std)
+        _positive(input_std=self.input_std, pose_scale=self.pose_scale)
 
 
 @dataclass(frozen=True)
@@ -188,6 +191,7 @@ class TrainParams:
     max_scale_crop: float
     num_workers: int
     num_val_images: int
+    pose_lr_scale: float
 
     def __post_init__(self) -> None:
         _positive(
@@ -196,6 +200,7 @@ class TrainParams:
             batch_size=self.batch_size,
             epochs=self.epochs,
             lr=self.lr,
+            pose_lr_scale=self.pose_lr_scale,
         )
         if self.epoch_size < 0:  # 0 = one pass over the training groups (upstream's default)
             raise ValueError(f"epoch_size must be >= 0, got {self.epoch_size}")

@@ -4,7 +4,7 @@ The one prediction path shared by training validation, the eval stages and ``the
 raw uint16 counts → :func:`thermodepth.data.preprocess.resize_thermal` to the model's resolution
 (``train.height × train.width``) → :func:`~thermodepth.data.preprocess.raw_to_input` → network.
 
-Pose conventions (docs/architecture.md): ``model.pose(features_tgt, features_ref)`` is the 6-vector
+Pose conventions (docs/architecture.md): ``model.pose(tgt_img, ref_img)`` is the 6-vector
 of ``ref_T_tgt``. For consecutive frames ``i, i+1`` we ask ``pose(i, i+1)`` = ``(i+1)_T_i`` and
 chain its inverse, as SC-SfMLearner's ``test_pose.py`` does
 (``global_pose = global_pose @ inv(pose_mat)``), so that a snippet's poses are
@@ -123,8 +123,9 @@ def consecutive_relative_poses(
 ) -> np.ndarray:
     """Pose network output between consecutive frames, ``(i+1)_T_i`` for ``i = 0..N−2``.
 
-    Each frame is encoded once and its features reused for the pairs it belongs to (the encoder
-    is per-frame, so this equals encoding every pair separately; eval mode, no batch-norm update).
+    With a shared-encoder pose head each frame is encoded once and its features reused for the
+    pairs it belongs to (the encoder is per-frame, so this equals encoding every pair
+    separately; eval mode, no batch-norm update). A separate pose encoder sees each pair stacked.
 
     Args:
         raws: ``[N, H, W]`` uint16 raw counts of a sequence in time order, ``N >= 2``.
@@ -147,10 +148,12 @@ def consecutive_relative_poses(
             params.model.input_mean,
             params.model.input_std,
         )
-        features = model.encode(torch.from_numpy(chunk).to(device))
-        tgt = [f[:-1] for f in features]
-        ref = [f[1:] for f in features]
-        vec = model.pose(tgt, ref)  # [B, 6], ref_T_tgt = (i+1)_T_i
+        imgs = torch.from_numpy(chunk).to(device)
+        tgt_feats = ref_feats = None
+        if model.shares_encoder:
+            features = model.encode(imgs)
+            tgt_feats, ref_feats = [f[:-1] for f in features], [f[1:] for f in features]
+        vec = model.pose(imgs[:-1], imgs[1:], tgt_feats, ref_feats)  # [B, 6], (i+1)_T_i
         mats.append(pose_vec2mat(vec).double().cpu().numpy())  # [B, 4, 4]
     return np.concatenate(mats)
 

@@ -131,7 +131,8 @@ def train_step(
     """One optimisation step on a batch of :class:`~thermodepth.training.dataset.GroupDataset`.
 
     Each frame of the group is encoded once and its features feed both the depth decoder and
-    the pose decoder (``DepthPoseNet.predict_group``); upstream ran the encoder 11 times.
+    the pose decoder (``DepthPoseNet.predict_group``); upstream ran the encoder 11 times
+    (``model.encoder_bn_updates: upstream`` reproduces its batch-norm statistics).
 
     Returns:
         detached floats: ``loss`` and its terms, ``valid_fraction``, ``valid_pixels``,
@@ -169,9 +170,16 @@ def train_step(
 
 
 def _make_model(params: Params, device: torch.device) -> tuple[DepthPoseNet, torch.optim.Adam]:
+    """The network and Adam with two parameter groups: everything the depth uses (a shared
+    encoder included) at ``train.lr``, the pose-only parameters at ``lr · train.pose_lr_scale``
+    (upstream: one group, i.e. scale 1; Adam is per-parameter, so scale 1 is the same math)."""
     model = DepthPoseNet(params.model).to(device)
+    pose_ids = {id(p) for p in model.pose_parameters()}
     optimizer = torch.optim.Adam(
-        model.parameters(),
+        [
+            {"params": [p for p in model.parameters() if id(p) not in pose_ids]},
+            {"params": model.pose_parameters(), "lr": params.train.lr * params.train.pose_lr_scale},
+        ],
         lr=params.train.lr,
         betas=params.train.betas,
         weight_decay=params.train.weight_decay,
