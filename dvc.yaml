@@ -8,11 +8,13 @@ stages:
       - pipeline/synthesize.py
       - src/thermodepth/synth/__init__.py
       - src/thermodepth/synth/dataset.py
+      - src/thermodepth/synth/navigation.py
       - src/thermodepth/synth/radiometry.py
       - src/thermodepth/synth/render.py
       - src/thermodepth/synth/scenes.py
       - src/thermodepth/synth/sensor.py
       - src/thermodepth/synth/sequences.py
+      - src/thermodepth/synth/spaces.py
       - src/thermodepth/synth/trajectories.py
       - src/thermodepth/data/__init__.py
       - src/thermodepth/data/layout.py

@@ -3,11 +3,14 @@
 
 synth:                      # synthetic raw-thermal ViViD-layout source (stage: synthesize)
   seed: 0                   # master seed; each sequence derives its own seed from it and its name
+  layout: shared_space      # shared_space: one indoor space + one street per dataset from the master seed, every sequence (val, test too)
+                            # a trajectory through them, the condition changes temperatures only (ViViD's recording protocol; upstream
+                            # trains on real ViViD) | unseen_rooms: a random room/street per sequence (the former default, bit for bit)
   height: 256               # rendered thermal height (px)
   width: 320                # rendered thermal width (px)
-  frames_per_sequence:      # raw frames per sequence, per scene type, before extract's speed subsampling
-    indoor: 96              # (4.8 s at 20 fps; groups t±5 and 5-frame snippets need >= 30 kept frames)
-    outdoor: 96
+  frames_per_sequence:      # raw frames per sequence, per scene type, before extract's speed subsampling (15 s at 20 fps:
+    indoor: 300             # turns, slow parts, new headings; ViViD's are 500-3000+). Synthesize ~1-2 min on 2 cores (docs/synth.md)
+    outdoor: 300
   fps: 20.0                 # frame rate (Hz): frame i is at time i/fps; avg_velocity is in m/s. With
                             # interval 5 a group spans 0.25 s: motion inside the photometric basin (docs/training.md)
   num_val_sequences: 2      # extra validation-only sequences per scene type (indoor_val1, ...)

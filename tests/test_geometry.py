@@ -219,7 +219,9 @@ def test_gt_depth_and_pose_reconstruct_synthetic_frame(name: str) -> None:
     unwarped = (frames[ref] - frames[tgt]).abs()[keep[0]]
     wrong_err, wrong_g, _ = reconstruct(invert_transform(ref_T_tgt))  # the opposite convention
     assert float(keep.float().mean()) > 0.3
-    assert float(err.median()) < 0.5 * float(unwarped.median())
+    # Mean, not median: on low-texture indoor walls most pixels differ by sensor noise alone,
+    # warped or not; the edges and hot objects carry the misalignment (shared-space data).
+    assert float(err.mean()) < 0.5 * float(unwarped.mean())
     assert float(err.median()) < 0.5 * float(wrong_err.median())
     assert float(g_diff.median()) < 1e-3  # GT depths agree once warped (scale-exact geometry)
     assert float(wrong_g.median()) > 10 * float(g_diff.median())

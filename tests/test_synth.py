@@ -30,7 +30,10 @@ from thermodepth.synth.radiometry import (
     response_slope,
     temperature_to_counts,
 )
+from thermodepth.synth.render import _camera_rays, render_view
 from thermodepth.synth.sensor import expose
+from thermodepth.synth.sequences import space_seed
+from thermodepth.synth.spaces import indoor_space
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,6 +42,7 @@ def small(**overrides: object) -> SynthParams:
     """Default params at a small size (fast), with overrides."""
     base = dict(
         seed=0,
+        layout="shared_space",
         height=64,
         width=80,
         frames_per_sequence={"indoor": 12, "outdoor": 12},
@@ -142,12 +146,11 @@ def test_gt_warp_reproduces_frames_at_noise_level(name: str, gap: int) -> None:
     # noise floor of a perfect warp. |N(0, s)| has median 0.674 s.
     floor = np.sqrt(2 * (sensor.noise_std**2 + float(np.var(sensor.offset))))
     assert np.median(res) < 1.2 * 0.674 * floor
-    # The same check with a wrong pose (the target's own) must fail clearly.
-    wrong, valid_w, _ = warp_to_target(
-        seq.depth[tgt], seq.frames[ref], seq.depth[ref], np.eye(4), seq.K
-    )
-    res_w = np.abs(wrong - seq.frames[tgt].astype(np.float64))[valid_w & valid]
-    assert np.median(res_w) > 2.0 * np.median(res)
+    # The same check with a wrong pose (the target's own: the reference pixel at the same
+    # place) must fail clearly (mean: edges and hot objects carry the misalignment, the
+    # low-contrast walls in between hardly do).
+    res_w = np.abs(seq.frames[ref].astype(np.float64) - seq.frames[tgt])[valid]
+    assert np.mean(res_w) > 2.0 * np.mean(res)
 
 
 def test_depth_is_z_depth_of_a_known_plane() -> None:
@@ -169,7 +172,7 @@ def test_depth_is_z_depth_of_a_known_plane() -> None:
 
 
 @pytest.mark.parametrize(
-    ("name", "gap"), [("indoor_aggresive_dark", 5), ("outdoor_robust_night2", 3)]
+    ("name", "gap"), [("indoor_aggresive_dark", 5), ("outdoor_robust_night1", 3)]
 )
 def test_per_frame_normalization_breaks_consistency_raw_keeps_it(name: str, gap: int) -> None:
     seq = render_sequence(name, small(height=96, width=120), num_frames=40)
@@ -280,11 +283,18 @@ def test_default_group_motion_fits_the_photometric_basin() -> None:
     params = load_params(ROOT / "params.yaml")
     interval = params.mapping.interval
     limits = {"robust": 3.0, "unstable": 3.5, "aggresive": 8.0}  # median rotation, deg
+    print(f"\nper-group motion (t, t+{interval} kept frames), {params.synth.layout}:")
     for name in default_sequence_names(params.synth.num_val_sequences):
         spec = parse_sequence(name)
         plan = plan_sequence(name, params.synth)
         kept = select_frames(plan.speeds, params.extract.min_speed)
         angle, dist = _group_motion(plan.poses[kept], interval)
+        p90 = np.percentile(angle, 90)
+        print(
+            f"{name:24s} rotation median {np.median(angle):5.2f} p90 {p90:5.2f} max"
+            f" {angle.max():5.2f} deg, translation median {np.median(dist):.3f} m,"
+            f" mean speed {plan.speeds.mean():.2f} m/s"
+        )
         if spec.scene == "outdoor":
             assert np.median(angle) < 1.5, (name, np.median(angle))
             assert 0.4 < np.median(dist) < 2.0, (name, np.median(dist))
@@ -403,6 +413,7 @@ def test_raw_layout_written(tmp_path: Path) -> None:
         ("workers", 0, "workers"),
         ("netd", -0.1, "netd"),
         ("num_val_sequences", -1, "num_val_sequences"),
+        ("layout", "one_room", "layout"),
     ],
 )
 def test_bad_params_fail_with_a_clear_message(key: str, value: object, message: str) -> None:
@@ -441,3 +452,195 @@ def test_stage_cli(tmp_path: Path) -> None:
     assert proc.returncode == 1
     assert proc.stderr.strip().startswith("error:") and "synth" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+# --- layouts: shared spaces (ViViD's protocol) and unseen rooms -----------------------------------
+
+
+def _digest_sequence(seq: object) -> str:
+    h = hashlib.sha256()
+    for name in ("frames", "depth", "poses", "speeds", "temperature"):
+        h.update(np.ascontiguousarray(getattr(seq, name)).tobytes())
+    return h.hexdigest()[:16]
+
+
+# sha256 (first 16 hex digits) of frames, depth, poses, speeds and temperature of the first 3
+# frames at 32x40 (frames_per_sequence 12, fps 10), rendered by the renderer before the
+# shared-space layout existed (commit 0bc8e08). Floating-point results can differ in the last
+# bit on another CPU or numpy build; on this project's machines they are bit-identical.
+_UNSEEN_ROOMS_DIGESTS = {
+    "indoor_unstable_global": "438f99fbac7fca55",
+    "indoor_robust_local": "ceabd9b6fb046467",
+    "indoor_aggresive_dark": "b7cc526fe155d6be",
+    "outdoor_robust_night1": "a8be35de038cbf29",
+}
+
+
+@pytest.mark.parametrize("name", sorted(_UNSEEN_ROOMS_DIGESTS))
+def test_unseen_rooms_is_the_former_renderer_bit_for_bit(name: str) -> None:
+    params = small(layout="unseen_rooms", height=32, width=40)
+    seq = render_sequence(name, params, num_frames=3)
+    assert _digest_sequence(seq) == _UNSEEN_ROOMS_DIGESTS[name]
+
+
+def _geometry(plan: object) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    scene = plan.scene  # type: ignore[attr-defined]
+    return scene.box_min, scene.box_max, scene.labels
+
+
+def test_shared_space_one_geometry_for_every_sequence_of_a_scene_type() -> None:
+    params = small()
+    for scene in ("indoor", "outdoor"):
+        # train, test and validation sequences of the scene type, every condition
+        names = [n for n in default_sequence_names(2) if parse_sequence(n).scene == scene]
+        plans = [plan_sequence(n, params) for n in names]
+        lo, hi, labels = _geometry(plans[0])
+        assert len(lo) > 40  # a furnished space, not a bare box
+        for plan in plans[1:]:
+            lo2, hi2, labels2 = _geometry(plan)
+            assert np.array_equal(lo, lo2) and np.array_equal(hi, hi2) and labels == labels2
+        # ... while the trajectories are the sequences' own
+        starts = {tuple(np.round(p.poses[0, :, 3], 6)) for p in plans}
+        assert len(starts) == len(plans)
+    # Same condition: the very same scene (temperatures, texture) for different motions.
+    a = plan_sequence("indoor_robust_global", params).scene
+    b = plan_sequence("indoor_aggresive_global", params).scene
+    for field in dataclasses.fields(a):
+        va, vb = getattr(a, field.name), getattr(b, field.name)
+        assert np.array_equal(va, vb) if isinstance(va, np.ndarray) else va == vb, field.name
+    # unseen_rooms: every sequence its own room, sized around its own trajectory.
+    rooms = small(layout="unseen_rooms")
+    r1 = plan_sequence("indoor_robust_global", rooms).scene
+    r2 = plan_sequence("indoor_val1", rooms).scene
+    assert r1.box_min.shape != r2.box_min.shape or not np.array_equal(r1.box_min, r2.box_min)
+
+
+def test_shared_space_comes_from_the_master_seed_only() -> None:
+    a = plan_sequence("indoor_robust_global", small())
+    again = plan_sequence("indoor_robust_global", small())
+    assert np.array_equal(a.poses, again.poses)
+    assert np.array_equal(a.scene.base_temp, again.scene.base_temp)
+    other_seed = plan_sequence("indoor_robust_global", small(seed=1))
+    assert other_seed.scene.box_min.shape != a.scene.box_min.shape or not np.array_equal(
+        other_seed.scene.box_min, a.scene.box_min
+    )
+    # the space does not depend on the frame count of the sequences (indoor) ...
+    longer = plan_sequence(
+        "indoor_robust_global", small(frames_per_sequence={"indoor": 30, "outdoor": 12})
+    )
+    assert np.array_equal(longer.scene.box_min, a.scene.box_min)
+    # ... and a longer configuration only extends a trajectory (its beginning is unchanged)
+    assert np.allclose(longer.poses[:12], a.poses, atol=1e-6)
+
+
+def test_condition_changes_temperatures_only() -> None:
+    params = small(height=48, width=60)
+    lit = plan_sequence("indoor_robust_global", params)
+    for other in ("indoor_unstable_dark", "indoor_robust_varying"):
+        scene = plan_sequence(other, params).scene
+        rays = _camera_rays(lit.K, lit.shape)
+        lamps = np.array([label == "lamp" for label in lit.scene.labels])
+        # the sequence's own poses, and one looking straight up at each lamp that differs
+        off = lamps & (scene.halo_gain == 1)
+        centre = (scene.box_min[off[2:]] + scene.box_max[off[2:]]) / 2
+        up = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # Rx(90°): z up
+        looks = [np.hstack([up, [[c[0]], [-1.45], [c[2]]]]) for c in centre]
+        for k, pose in enumerate([*lit.poses[::4], *looks]):
+            t_lit, d_lit = render_view(lit.scene, pose, lit.K, rays, 20.0)
+            t_oth, d_oth = render_view(scene, pose, lit.K, rays, 20.0)
+            assert np.array_equal(d_lit, d_oth)  # same geometry, same GT depth
+            if k >= len(lit.poses[::4]):  # ... but the lamp overhead is off in the other
+                assert t_lit[24, 30] - t_oth[24, 30] > 20.0
+        lamp_on = lit.scene.halo_gain == 0
+        # every lamp is on when lit; dark: all off; varying: about half
+        assert np.all(lamp_on[lamps])
+        on = np.mean((scene.halo_gain == 0)[lamps])
+        assert on == 0.0 if other.endswith("dark") else 0.2 < on < 0.8
+        # ordinary surfaces keep their offset from ambient and their texture
+        plain = ~lamps & (lit.scene.halo_gain == 1)
+        plain[:2] = False
+        assert np.allclose(
+            (lit.scene.base_temp - lit.scene.ambient)[plain],
+            (scene.base_temp - scene.ambient)[plain],
+        )
+        assert np.array_equal(lit.scene.texture_phase, scene.texture_phase)
+    dark = plan_sequence("indoor_unstable_dark", params).scene
+    assert dark.ambient < lit.scene.ambient  # "dark": lamps off and a bit colder
+    day = plan_sequence("outdoor_robust_day1", params)
+    night = plan_sequence("outdoor_robust_night1", params).scene
+    rays = _camera_rays(day.K, day.shape)
+    t_day, d_day = render_view(day.scene, day.poses[0], day.K, rays, 100.0)
+    t_night, d_night = render_view(night, day.poses[0], day.K, rays, 100.0)
+    assert np.array_equal(d_day, d_night)
+    sky = d_day == 0
+    assert np.median(t_night[sky]) < np.median(t_day[sky]) - 5  # a colder night sky
+    road = (d_day > 0) & (np.arange(48)[:, None] > 40)
+    assert np.median(t_day[road] - day.scene.ambient) > np.median(t_night[road] - night.ambient)
+
+
+def _box_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Euclidean distance ``[N, M]`` of points ``[N, 3]`` to boxes ``[M, 3]`` (0 inside)."""
+    gap = np.maximum(np.maximum(lo[None] - points[:, None], points[:, None] - hi[None]), 0.0)
+    return np.linalg.norm(gap, axis=2)
+
+
+def test_trajectories_stay_inside_the_shared_space_with_clearance() -> None:
+    """Over the default sequences' whole length, no camera comes closer than 0.55 m (indoor:
+    ``navigation.CLEARANCE_M`` less a grid cell) or 1.0 m (a car's half width and a margin)
+    to any box, and every indoor camera is inside the space's walls."""
+    params = load_params(ROOT / "params.yaml").synth
+    for name in default_sequence_names(params.num_val_sequences):
+        spec = parse_sequence(name)
+        plan = plan_sequence(name, params)
+        scene = plan.scene
+        t = np.linspace(0.0, plan.times[-1], 4 * plan.times.size)
+        centres = plan.trajectory.positions(t)
+        dist = _box_distance(centres, scene.box_min, scene.box_max).min(axis=1)
+        if spec.scene == "indoor":
+            assert dist.min() > 0.55, (name, dist.min())
+            walls = [i for i, label in enumerate(scene.labels[2:]) if label == "wall"]
+            lo, hi = scene.box_min[walls].min(axis=0), scene.box_max[walls].max(axis=0)
+            assert np.all((centres > lo) & (centres < hi)), name
+        else:
+            assert dist.min() > 1.0, (name, dist.min())
+
+
+def test_gt_depth_keeps_clear_of_the_camera_over_whole_sequences() -> None:
+    # Rendered at a small size over the full default length: nothing nearer than 0.3 m is ever
+    # in view and indoors every pixel sees a surface (the space is closed: no holes).
+    params = dataclasses.replace(load_params(ROOT / "params.yaml").synth, height=24, width=32)
+    for name in ("indoor_aggresive_global", "indoor_unstable_local", "indoor_val2"):
+        plan = plan_sequence(name, params)
+        rays = _camera_rays(plan.K, plan.shape)
+        nearest = np.inf
+        for pose in plan.poses:
+            _, depth = render_view(plan.scene, pose, plan.K, rays, 20.0)
+            assert np.all(depth > 0), name
+            nearest = min(nearest, float(depth.min()))
+        assert nearest > 0.3, (name, nearest)
+
+
+def test_long_sequences_vary_their_motion() -> None:
+    """Default-length walks turn to new headings, slow down and speed up, and visit both the
+    room and the corridor between them; drives go both ways along the street."""
+    params = load_params(ROOT / "params.yaml").synth
+    names = default_sequence_names(params.num_val_sequences)
+    room_width = indoor_space(space_seed(params.seed, "indoor")).room[2]
+    in_corridor, directions = 0, set()
+    for name in names:
+        spec = parse_sequence(name)
+        plan = plan_sequence(name, params)
+        traj = plan.trajectory
+        if spec.scene == "outdoor":
+            assert plan.speeds.min() < 0.8 * np.median(plan.speeds)  # slow parts
+            for seed in range(4):  # each drive picks its direction: both occur
+                poses = plan_sequence(name, dataclasses.replace(params, seed=seed), 2).poses
+                directions.add(int(np.sign(poses[1, 2, 3] - poses[0, 2, 3])))
+            continue
+        heading = np.interp(plan.times, traj.times, traj.heading)
+        assert np.ptp(heading) > np.deg2rad(60), name  # not one heading throughout
+        if not spec.local:
+            assert plan.speeds.min() < 0.6 * np.median(plan.speeds), name  # slow parts
+            in_corridor += int(np.any(plan.poses[:, 0, 3] > room_width))
+    assert in_corridor >= 2
+    assert directions == {-1, 1}

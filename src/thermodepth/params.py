@@ -48,6 +48,10 @@ class SynthParams:
     """Synthetic raw-thermal source (stage ``synthesize``, module ``thermodepth.synth``)."""
 
     seed: int
+    # shared_space: one indoor space and one street per dataset (ViViD's protocol: every
+    # sequence, validation and test included, moves through them); unseen_rooms: one random
+    # room or street per sequence (the former default; a harder generalization test).
+    layout: Literal["shared_space", "unseen_rooms"]
     height: int
     width: int
     frames_per_sequence: dict[str, int]

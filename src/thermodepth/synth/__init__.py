@@ -5,6 +5,10 @@ Library API:
 - :func:`render_sequence` — one sequence in memory (:class:`SequenceData`).
 - :func:`write_dataset` — every default sequence into the raw ViViD layout, atomically.
 - :func:`default_sequence_names`, :func:`parse_sequence` — which sequences exist and what they are.
+
+``synth.layout``: ``shared_space`` (default) moves every sequence through one indoor space and one
+street per dataset (:mod:`thermodepth.synth.spaces`, as ViViD was recorded); ``unseen_rooms`` gives
+each sequence a room of its own (:mod:`thermodepth.synth.scenes`). docs/synth.md.
 """
 
 from thermodepth.synth.dataset import write_dataset

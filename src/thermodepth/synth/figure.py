@@ -4,7 +4,9 @@ One row per scene type / condition: the raw frame at one fixed display range for
 sequence (what raw looks like: low contrast, consistent), per-frame min–max normalized views of
 two frames around a hot object entering or leaving (the flicker the paper's Fig. 2 shows), a
 heat map of the scene temperature clipped to a fixed °C window (Fig. 3 (b)), GT depth, and the
-raw histogram (Fig. 3 (d): sparse, multi-modal).
+raw histogram (Fig. 3 (d): sparse, multi-modal). With ``synth.layout: shared_space`` a last row
+shows the plan of the dataset's indoor space and street with every sequence's path (train, val
+and test sequences all move through the same space, as in ViViD).
 """
 
 from __future__ import annotations
@@ -16,19 +18,26 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.lines import Line2D
+from matplotlib.patches import Rectangle
 
+from thermodepth.data.splits import TEST, TRAIN
 from thermodepth.params import SynthParams
-from thermodepth.synth.render import SequenceData, render_sequence
+from thermodepth.synth.render import SequenceData, plan_sequence, render_sequence
+from thermodepth.synth.scenes import FIRST_BOX_ID, Scene
+from thermodepth.synth.sequences import default_sequence_names, parse_sequence
 from thermodepth.viz import save_figure
 
 # Rows of the figure: (sequence, what it shows).
 FIGURE_SEQUENCES: tuple[tuple[str, str], ...] = (
-    ("indoor_robust_global", "indoor corridor, lamps on"),
-    ("indoor_robust_varying", "indoor room, some lamps on"),
-    ("indoor_aggresive_dark", "indoor dark, fast"),
-    ("outdoor_robust_night1", "outdoor night"),
-    ("outdoor_robust_day1", "outdoor day"),
+    ("indoor_robust_global", "indoor, lamps on (train)"),
+    ("indoor_robust_varying", "indoor, some lamps on (test)"),
+    ("indoor_aggresive_dark", "indoor dark, fast (test)"),
+    ("outdoor_robust_day1", "outdoor day (train)"),
+    ("outdoor_robust_night1", "outdoor night (test)"),
 )
+# Plan-view colours: paths by split, boxes by what they are.
+_SPLIT_COLOURS = {"train": "tab:blue", "val": "tab:green", "test": "tab:red"}
 
 
 def flicker_pair(frames: np.ndarray, gap: int) -> int:
@@ -76,18 +85,95 @@ def _row(axes: np.ndarray, seq: SequenceData, label: str, gap: int) -> None:
     axes[5].tick_params(labelsize=7)
 
 
+def _split(name: str) -> str:
+    scene = parse_sequence(name).scene
+    return "train" if name in TRAIN[scene] else "test" if name in TEST[scene] else "val"
+
+
+def _draw_plan(ax: plt.Axes, scene: Scene, swap: bool = False) -> None:
+    """Plan-view rectangles of a scene's boxes that reach below 2 m (obstacles): walls and
+    facades dark, hot objects orange, the rest grey; the floor is left out (and lamps, lintels,
+    ceilings are above 2 m). ``swap``: z horizontal."""
+    for m, label in enumerate(scene.labels[FIRST_BOX_ID:]):
+        if label == "floor" or scene.box_max[m, 1] < -2.0:
+            continue
+        (x0, _, z0), (x1, _, z1) = scene.box_min[m], scene.box_max[m]
+        if swap:
+            x0, z0, x1, z1 = z0, x0, z1, x1
+        hot = scene.halo_gain[FIRST_BOX_ID + m] == 0
+        colour = "tab:orange" if hot else "0.15" if label in ("wall", "facade") else "0.6"
+        ax.add_patch(Rectangle((x0, z0), x1 - x0, z1 - z0, fc=colour, ec="none", alpha=0.85))
+
+
+def _plan_views(ax_in: plt.Axes, ax_out: plt.Axes, params: SynthParams) -> None:
+    """Plan of the shared indoor space and street with the default sequences' whole paths."""
+    scenes: dict[str, Scene] = {}
+    for name in default_sequence_names(params.num_val_sequences):
+        plan = plan_sequence(name, params)
+        scene = plan.spec.scene
+        if plan.spec.condition in ("global", "night"):
+            scenes[scene] = plan.scene  # one lit / night scene to draw (same geometry for all)
+        c = plan.poses[:, :, 3]
+        colour = _SPLIT_COLOURS[_split(name)]
+        if scene == "indoor":
+            ax_in.plot(c[:, 0], c[:, 2], color=colour, lw=0.9)
+            ax_in.plot(c[0, 0], c[0, 2], "o", color=colour, ms=3)
+        else:
+            ax_out.plot(c[:, 2], c[:, 0], color=colour, lw=2.0)
+            ax_out.annotate(
+                "",
+                xy=(c[-1, 2], c[-1, 0]),
+                xytext=(c[-10, 2], c[-10, 0]),
+                arrowprops={"arrowstyle": "->", "color": colour},
+            )
+    indoor, street = scenes["indoor"], scenes["outdoor"]
+    _draw_plan(ax_in, indoor)
+    ax_in.set_xlim(indoor.box_min[:, 0].min() - 0.3, indoor.box_max[:, 0].max() + 0.3)
+    ax_in.set_ylim(indoor.box_min[:, 2].min() - 0.3, indoor.box_max[:, 2].max() + 0.3)
+    ax_in.set_aspect("equal")
+    ax_in.set_title(
+        "shared indoor space (plan): room, partition with two doorways, corridor\n"
+        "every indoor sequence's path (dot = start); hot objects orange",
+        fontsize=8,
+    )
+    _draw_plan(ax_out, street, swap=True)
+    for side in (-1, 1):
+        ax_out.axhline(side * street.road_half_width, color="0.75", lw=0.6)
+    ax_out.set_ylim(-25, 25)
+    ax_out.set_xlim(float(street.box_min[:, 2].min()), float(street.box_max[:, 2].max()))
+    ax_out.set_title(
+        "shared street (plan, stretched along z; night: hot objects orange): every outdoor "
+        "sequence's drive (arrow = direction), day and night on the same street",
+        fontsize=8,
+    )
+    handles = [Line2D([], [], color=c, lw=2, label=k) for k, c in _SPLIT_COLOURS.items()]
+    ax_out.legend(handles=handles, fontsize=7, loc="upper right")
+    for ax in (ax_in, ax_out):
+        ax.set_xlabel("z (m)" if ax is ax_out else "x (m)", fontsize=8)
+        ax.set_ylabel("x (m)" if ax is ax_out else "z (m)", fontsize=8)
+        ax.tick_params(labelsize=7)
+
+
 def make_overview_figure(
     out_path: str | Path, params: SynthParams, num_frames: int = 40, gap: int = 5
 ) -> Path:
     """Render the figure's sequences (first ``num_frames`` frames) and save the PNG atomically."""
     if num_frames <= gap:
         raise ValueError(f"num_frames ({num_frames}) must exceed gap ({gap})")
-    fig, axes = plt.subplots(len(FIGURE_SEQUENCES), 6, figsize=(21, 3.1 * len(FIGURE_SEQUENCES)))
-    for row, (name, label) in zip(axes, FIGURE_SEQUENCES, strict=True):
-        _row(row, render_sequence(name, params, num_frames), f"{name}\n({label})", gap)
+    rows = len(FIGURE_SEQUENCES)
+    shared = params.layout == "shared_space"
+    heights = [1.0] * rows + ([2.2] if shared else [])
+    fig = plt.figure(figsize=(21, 3.1 * sum(heights)))
+    grid = fig.add_gridspec(len(heights), 6, height_ratios=heights)
+    for r, (name, label) in enumerate(FIGURE_SEQUENCES):
+        axes = np.array([fig.add_subplot(grid[r, c]) for c in range(6)])
+        _row(axes, render_sequence(name, params, num_frames), f"{name}\n({label})", gap)
+    if shared:
+        _plan_views(fig.add_subplot(grid[rows, :2]), fig.add_subplot(grid[rows, 2:]), params)
     fig.suptitle(
-        f"Synthetic raw thermal ({params.height}x{params.width}, 14-bit): raw stays consistent, "
-        f"per-frame normalization flickers when hot objects enter/leave (frames {gap} apart)",
+        f"Synthetic raw thermal ({params.height}x{params.width}, 14-bit, layout "
+        f"{params.layout}): raw stays consistent, per-frame normalization flickers when hot "
+        f"objects enter/leave (frames {gap} apart)",
         fontsize=11,
     )
     fig.tight_layout()

@@ -23,8 +23,15 @@ from thermodepth.params import SynthParams
 from thermodepth.synth.radiometry import temperature_to_counts
 from thermodepth.synth.scenes import FIRST_BOX_ID, GROUND_ID, Scene, build_indoor, build_outdoor
 from thermodepth.synth.sensor import Sensor, expose, make_sensor
-from thermodepth.synth.sequences import SequenceSpec, parse_sequence, sequence_seed
-from thermodepth.synth.trajectories import Trajectory, make_trajectory
+from thermodepth.synth.sequences import SequenceSpec, parse_sequence, sequence_seed, space_seed
+from thermodepth.synth.spaces import indoor_space, street_route
+from thermodepth.synth.trajectories import (
+    SampledTrajectory,
+    Trajectory,
+    make_shared_trajectory,
+    make_trajectory,
+    route_travel,
+)
 
 # Horizontal field of view of the synthetic camera (deg); ViViD's thermal camera is ≈ 50–60°.
 HFOV_DEG = 60.0
@@ -76,7 +83,7 @@ class SequencePlan:
     times: np.ndarray
     poses: np.ndarray
     speeds: np.ndarray
-    trajectory: Trajectory
+    trajectory: Trajectory | SampledTrajectory
     scene: Scene
     sensor: Sensor
     depth_range: float
@@ -96,9 +103,14 @@ def _rng(seed: int, *key: int) -> np.random.Generator:
 def plan_sequence(name: str, params: SynthParams, num_frames: int | None = None) -> SequencePlan:
     """Draw scene, trajectory and sensor of sequence ``name`` (cheap: no rendering).
 
-    ``num_frames`` (default: ``params.frames_per_sequence[scene]``) frames are planned. The scene
-    is sized for ``max(num_frames, configured)`` frames, so a shorter render is exactly a prefix
-    of the configured sequence.
+    ``num_frames`` (default: ``params.frames_per_sequence[scene]``) frames are planned. Scene and
+    trajectory are sized for ``max(num_frames, configured)`` frames, so a shorter render is
+    exactly a prefix of the configured sequence.
+
+    ``synth.layout``: ``shared_space`` — the scene is the scene type's one space, drawn from the
+    master seed (:mod:`thermodepth.synth.spaces`) under the sequence's condition, and the
+    trajectory is planned through it from the sequence's seed; ``unseen_rooms`` — a room or
+    street of the sequence's own, built around its closed-form trajectory.
     """
     spec = parse_sequence(name)
     configured = params.frames_per_sequence[spec.scene]
@@ -106,10 +118,24 @@ def plan_sequence(name: str, params: SynthParams, num_frames: int | None = None)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"num_frames must be a positive integer, got {num_frames!r}")
     seed = sequence_seed(params.seed, name)
-    traj = make_trajectory(spec, _rng(seed, _STREAM_TRAJECTORY))
-    extent = traj.extent(max(n, configured) / params.fps)
-    build = build_indoor if spec.scene == "indoor" else build_outdoor
-    scene = build(spec, _rng(seed, _STREAM_SCENE), extent)
+    duration = max(n, configured) / params.fps
+    traj: Trajectory | SampledTrajectory
+    if params.layout == "unseen_rooms":
+        traj = make_trajectory(spec, _rng(seed, _STREAM_TRAJECTORY))
+        extent = traj.extent(duration)
+        build = build_indoor if spec.scene == "indoor" else build_outdoor
+        scene = build(spec, _rng(seed, _STREAM_SCENE), extent)
+    elif params.layout == "shared_space":
+        shared = space_seed(params.seed, spec.scene)
+        space = (
+            indoor_space(shared)
+            if spec.scene == "indoor"
+            else street_route(shared, route_travel(duration))
+        )
+        traj = make_shared_trajectory(spec, _rng(seed, _STREAM_TRAJECTORY), space, duration)
+        scene = space.scene(spec.condition)
+    else:
+        raise ValueError(f"unknown synth.layout {params.layout!r}")
     shape = (params.height, params.width)
     sensor = make_sensor(
         _rng(seed, _STREAM_SENSOR), shape, scene.ambient, params.netd, params.blur_sigma

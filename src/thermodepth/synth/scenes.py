@@ -37,6 +37,20 @@ WAVELENGTH_RANGE_M = (0.06, 2.5)
 HANDHELD_HEIGHT_M = 1.45
 VEHICLE_HEIGHT_M = 1.7
 
+# Indoor hot and cold objects (K, or K relative to ambient: *_DT), shared by the per-sequence
+# rooms below and the shared space (:mod:`thermodepth.synth.spaces`): fluorescent/LED fixtures
+# ~50-90 °C when on, a switched-off lamp a little above ambient; monitors, radiators, people;
+# glass facing outside a few kelvin colder than the room. A lamp's halo is this fraction of its
+# excess temperature.
+LAMP_ON_K = (325.0, 360.0)
+LAMP_OFF_DT = (0.8, 2.0)
+LAMP_HALO = 0.1
+MONITOR_K = (303.0, 312.0)
+RADIATOR_K = (315.0, 328.0)
+WINDOW_DT = (4.0, 9.0)
+PERSON_CLOTHES_K = (300.0, 304.0)
+PERSON_SKIN_K = (305.5, 308.0)
+
 
 @dataclass
 class Scene:
@@ -268,7 +282,7 @@ def build_indoor(
     for z in np.arange(z0 + u(1.0, 2.0), z1 - 0.8, pitch):
         for x in xs:
             on = spec.condition != "dark" and (spec.condition != "varying" or u() < 0.5)
-            temp = u(325.0, 360.0) if on else ambient + u(0.8, 2.0)
+            temp = u(*LAMP_ON_K) if on else ambient + u(*LAMP_OFF_DT)
             b.box(
                 (x - 0.3, -height, z - 0.6),
                 (x + 0.3, -height + 0.06, z + 0.6),
@@ -278,7 +292,7 @@ def build_indoor(
                 hot=on,
             )
             if on:
-                b.halo((x, -height, z), 0.1 * (temp - ambient), 0.45)
+                b.halo((x, -height, z), LAMP_HALO * (temp - ambient), 0.45)
 
     # Along both side walls: furniture (rooms) or doors (corridors), radiators, windows, pillars.
     for side in (-1.0, 1.0):
@@ -312,7 +326,7 @@ def build_indoor(
                 if u() < 0.7:  # a monitor on the desk, screen facing the room
                     mz = z + length_z / 2
                     mx = wall - side * depth * 0.6
-                    temp = u(303.0, 312.0)
+                    temp = u(*MONITOR_K)
                     b.box(
                         (mx - 0.03, top - 0.38, mz - 0.28),
                         (mx + 0.03, top - 0.02, mz + 0.28),
@@ -341,7 +355,7 @@ def build_indoor(
                 )
                 length_z = 0.95
             elif kind == "radiator":
-                temp = u(315.0, 328.0)
+                temp = u(*RADIATOR_K)
                 b.box(
                     (wall - side * 0.1, -0.85, z),
                     (wall, -0.15, z + length_z),
@@ -365,7 +379,7 @@ def build_indoor(
                 b.box(
                     (wall - side * 0.03, -2.1, z),
                     (wall, -0.9, z + length_z),
-                    ambient - u(4.0, 9.0),
+                    ambient - u(*WINDOW_DT),
                     "window",
                     tex=0.3,
                     hot=True,
@@ -400,7 +414,7 @@ def build_indoor(
             x, z = rng.choice([-1.0, 1.0]) * (hw - 0.35), u(z_hi + 1.0, z1 - 0.5)
         else:
             x, z = rng.choice([-1.0, 1.0]) * (hw - u(0.7, 1.0)), u(z0 + 1.0, z1 - 1.0)
-        b.person(x, z, u(300.0, 304.0), u(305.5, 308.0))
+        b.person(x, z, u(*PERSON_CLOTHES_K), u(*PERSON_SKIN_K))
     return b.build(
         has_ground=False, sky=(ambient, ambient), ground=(0.0, 0.0, 0.0, 0.0), ground_tex=0.0
     )

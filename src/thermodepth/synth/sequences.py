@@ -100,3 +100,10 @@ def sequence_seed(seed: int, name: str) -> int:
     processes, unlike Python's salted ``hash``), so each sequence is reproducible on its own."""
     digest = hashlib.sha256(f"thermodepth-synth/{seed}/{name}".encode()).digest()
     return int.from_bytes(digest[:8], "little")
+
+
+def space_seed(seed: int, scene: str) -> int:
+    """A 64-bit seed of the scene type's shared space (``synth.layout: shared_space``) from the
+    master seed alone: every sequence of the dataset moves through the same space."""
+    digest = hashlib.sha256(f"thermodepth-synth-space/{seed}/{scene}".encode()).digest()
+    return int.from_bytes(digest[:8], "little")
