@@ -44,7 +44,8 @@ mapping:                    # group-wise thermal mapping cache (stage: map)
 model:                      # depth and pose networks (docs/upstream.md: pose network switches)
   encoder: resnet18         # resnet18 (paper) | resnet50
   pretrained_weights: null  # optional local torchvision-format ImageNet state dict (.pth); never downloaded
-  input_mean: 0.45          # network input = (raw / 2^14 - input_mean) / input_std
+  input_normalization: fixed  # network input from raw counts: fixed = (raw / 2^14 - input_mean) / input_std (paper, official code) | robust = per frame asinh((raw - median) / IQR) (camera independent; docs/training.md)
+  input_mean: 0.45          # fixed: network input = (raw / 2^14 - input_mean) / input_std
   input_std: 0.225         # (one mean/std for the single thermal channel)
   # pose_net (paper Sec. V-A: shared encoder + Monodepth2 pose decoder, either of the first two fits):
   #   squeeze_each = shared encoder, each frame's deepest map squeezed 512->256, then concatenated (Monodepth2's own "shared"; 1.90M params) |

@@ -80,7 +80,12 @@ def _check_outputs(out: Path, stems: list[str], checkpoint: Path, frames: np.nda
         depth = np.load(out / f"{stem}.npy", allow_pickle=False)
         assert depth.shape == (H, W) and depth.dtype == np.float32
         # independent recomputation: the one preprocessing, one forward pass, 1 / disparity
-        x = raw_to_input(resize_thermal(raw, H, W), params.model.input_mean, params.model.input_std)
+        x = raw_to_input(
+            resize_thermal(raw, H, W),
+            params.model.input_mean,
+            params.model.input_std,
+            params.model.input_normalization,
+        )
         with torch.no_grad():
             expected = 1.0 / model(torch.from_numpy(x)[None, None])[0][0, 0].numpy()
         np.testing.assert_allclose(depth, expected, rtol=1e-4)

@@ -462,12 +462,17 @@ def test_predict_depth_resizes_and_matches_direct_forward(checkpoints: Path) -> 
     raws = np.random.default_rng(1).integers(7000, 9000, size=(3, 40, 48), dtype=np.uint16)
     depth = predict.predict_depth(model, raws, params, batch_size=2)
     assert depth.shape == (3, H, W) and depth.dtype == np.float32
-    x = raw_to_input(resize_thermal(raws[1], H, W), params.model.input_mean, params.model.input_std)
+    x = raw_to_input(
+        resize_thermal(raws[1], H, W),
+        params.model.input_mean,
+        params.model.input_std,
+        params.model.input_normalization,
+    )
     with torch.no_grad():
         direct = 1.0 / model(torch.from_numpy(x)[None, None])[0][0, 0].numpy()
     np.testing.assert_allclose(depth[1], direct, rtol=1e-5)
     with pytest.raises(ValueError, match="uint16"):
-        predict.prepare_inputs(raws.astype(np.uint8), H, W, 0.45, 0.225)
+        predict.prepare_inputs(raws.astype(np.uint8), H, W, 0.45, 0.225, "fixed")
 
 
 def test_consecutive_relative_poses_uses_pose_tgt_ref_order(checkpoints: Path) -> None:
@@ -479,7 +484,14 @@ def test_consecutive_relative_poses_uses_pose_tgt_ref_order(checkpoints: Path) -
     rel = predict.consecutive_relative_poses(model, raws, params, batch_size=2)
     assert rel.shape == (3, 4, 4)
     x = torch.from_numpy(
-        predict.prepare_inputs(raws, H, W, params.model.input_mean, params.model.input_std)
+        predict.prepare_inputs(
+            raws,
+            H,
+            W,
+            params.model.input_mean,
+            params.model.input_std,
+            params.model.input_normalization,
+        )
     )
     with torch.no_grad():
         expected = pose_vec2mat(model.pose(x[1:2], x[2:3]))[0].double().numpy()  # tgt 1, ref 2

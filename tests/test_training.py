@@ -171,7 +171,14 @@ def _dataset(data: tuple[Path, Path], params: Params, **kw: Any) -> ds.GroupData
     tp = params.train
     aug = kw.pop("augmentation", ds.Augmentation(tp.height, tp.width, tp.flip, tp.max_scale_crop))
     return ds.GroupDataset(
-        seqs, cache, aug, params.model.input_mean, params.model.input_std, seed=7, **kw
+        seqs,
+        cache,
+        aug,
+        params.model.input_mean,
+        params.model.input_std,
+        params.model.input_normalization,
+        seed=7,
+        **kw,
     )
 
 
@@ -191,7 +198,9 @@ def test_sample_schema_and_unaugmented_content(
     raw = np.stack([seq.read_thermal(int(p)) for p in positions])
     m = tiny_params.model
     np.testing.assert_allclose(
-        sample["inputs"][:, 0].numpy(), raw_to_input(raw, m.input_mean, m.input_std), rtol=1e-6
+        sample["inputs"][:, 0].numpy(),
+        raw_to_input(raw, m.input_mean, m.input_std, m.input_normalization),
+        rtol=1e-6,
     )
     np.testing.assert_allclose(
         sample["images"][:, 0].numpy(), cache.groups(TRAIN_SEQ)[2] / 255.0, atol=1e-6
@@ -312,7 +321,8 @@ def test_augment_then_map_maps_the_augmented_raw_group(
         s = dset[(2, index)]
         np.testing.assert_array_equal(s["images"][:, 0].numpy(), expected.astype(np.float32))
         np.testing.assert_array_equal(
-            s["inputs"][:, 0].numpy(), raw_to_input(raw_aug, m.input_mean, m.input_std)
+            s["inputs"][:, 0].numpy(),
+            raw_to_input(raw_aug, m.input_mean, m.input_std, m.input_normalization),
         )
         flips.add(win.flip)
     assert flips == {False, True}

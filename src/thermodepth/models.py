@@ -27,8 +27,9 @@ directly (:func:`load_imagenet_weights`). Nothing is ever downloaded.
 Example:
     >>> import torch
     >>> from thermodepth.params import ModelParams
-    >>> p = ModelParams("resnet18", pretrained_weights=None, input_mean=0.45, input_std=0.225,
-    ...                 pose_net="concat_squeeze", pose_scale=0.01, encoder_bn_updates="once")
+    >>> p = ModelParams("resnet18", pretrained_weights=None, input_normalization="fixed",
+    ...                 input_mean=0.45, input_std=0.225, pose_net="concat_squeeze",
+    ...                 pose_scale=0.01, encoder_bn_updates="once")
     >>> net = DepthPoseNet(p).eval()
     >>> img = torch.zeros(2, 1, 64, 80)
     >>> feats = net.encode(img)

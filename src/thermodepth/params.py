@@ -132,12 +132,17 @@ class MappingParams:
         return self.clip_limit[scene]
 
 
+# Network input from raw counts: fixed (raw/2^14 - mean)/std, paper + official | robust per frame.
+InputNormalization = Literal["fixed", "robust"]
+
+
 @dataclass(frozen=True)
 class ModelParams:
     """Depth and pose networks (module ``thermodepth.models``)."""
 
     encoder: Literal["resnet18", "resnet50"]
     pretrained_weights: str | None
+    input_normalization: InputNormalization
     input_mean: float
     input_std: float
     pose_net: Literal["squeeze_each", "concat_squeeze", "separate_encoder"]

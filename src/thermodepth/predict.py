@@ -27,6 +27,7 @@ from tqdm import tqdm
 from thermodepth.data.preprocess import raw_to_input, resize_thermal
 from thermodepth.geometry import pose_vec2mat
 from thermodepth.metrics import mean_rigid_motion
+from thermodepth.params import InputNormalization
 
 POSE_BASELINES: tuple[str, ...] = ("static", "constant_velocity")
 """The pose baselines of :func:`pose_baseline_steps`, in report order."""
@@ -52,14 +53,19 @@ def _model_device(model: torch.nn.Module) -> torch.device:
 
 
 def prepare_inputs(
-    raws: np.ndarray, height: int, width: int, mean: float, std: float
+    raws: np.ndarray,
+    height: int,
+    width: int,
+    mean: float,
+    std: float,
+    normalization: InputNormalization,
 ) -> np.ndarray:
     """Network inputs from raw frames.
 
     Args:
         raws: ``[N, H, W]`` raw counts (uint16).
         height, width: the model's resolution.
-        mean, std: ``model.input_mean``/``model.input_std`` of the params.
+        mean, std, normalization: ``model.input_mean``/``input_std``/``input_normalization``.
 
     Returns:
         float32 ``[N, 1, height, width]``.
@@ -70,7 +76,7 @@ def prepare_inputs(
     if raws.dtype != np.uint16:
         raise ValueError(f"prepare_inputs: expected uint16 raw counts, got {raws.dtype}")
     resized = np.stack([resize_thermal(r, height, width) for r in raws])
-    return raw_to_input(resized, mean, std)[:, None]
+    return raw_to_input(resized, mean, std, normalization)[:, None]
 
 
 @torch.no_grad()
@@ -110,6 +116,7 @@ def predict_depth(
             width,
             params.model.input_mean,
             params.model.input_std,
+            params.model.input_normalization,
         )
         depth = depth_from_inputs(model, torch.from_numpy(chunk).to(device))
         out.append(depth[:, 0].float().cpu().numpy())
@@ -156,6 +163,7 @@ def consecutive_relative_poses(
             params.train.width,
             params.model.input_mean,
             params.model.input_std,
+            params.model.input_normalization,
         )
         imgs = torch.from_numpy(chunk).to(device)
         tgt_feats = ref_feats = None

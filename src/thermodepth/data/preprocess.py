@@ -6,6 +6,10 @@ import cv2
 import numpy as np
 
 from thermodepth.data.layout import RAW_MAX
+from thermodepth.params import InputNormalization
+
+# Floor of the per-frame spread in ``robust`` mode (counts): only guards a constant frame.
+ROBUST_MIN_SPREAD = 1.0
 
 
 def resize_thermal(image: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -27,10 +31,31 @@ def resize_thermal(image: np.ndarray, height: int, width: int) -> np.ndarray:
     return out.astype(image.dtype)
 
 
-def raw_to_input(raw: np.ndarray, mean: float, std: float) -> np.ndarray:
-    """Network input from raw counts: ``(raw / 2**14 - mean) / std`` as float32, any shape.
+def raw_to_input(
+    raw: np.ndarray, mean: float, std: float, normalization: InputNormalization
+) -> np.ndarray:
+    """Network input from raw counts ``[..., H, W]`` as float32, frame by frame.
 
-    The paper feeds the *raw* thermal image to the networks (Fig. 4); one mean/std for the one
-    channel (upstream applied a 3-channel Normalize to one channel, see style.md).
+    * ``fixed`` (the paper and the official code): ``(raw / 2**14 - mean) / std`` — one
+      mean/std for the one channel (upstream applied a 3-channel Normalize to one channel, see
+      style.md). On raw thermal this leaves the scene's texture (tenths of a kelvin, a few
+      counts) at ~1e-3 of the input range, next to hot objects thousands of counts away.
+    * ``robust`` (our deviation, measured in docs/training.md): per frame,
+      ``asinh((raw - median) / IQR)`` with ``IQR = p75 - p25`` of that frame's counts
+      (floored at :data:`ROBUST_MIN_SPREAD`). A monotonic, per-frame invertible map: the
+      ambient surfaces span about ±1, a lamp thousands of counts above ambient about +5
+      (asinh compresses it logarithmically instead of clipping). Independent of the camera's
+      gain, offset and bit depth; ``mean``/``std`` are not used. The loss images are untouched
+      (they come from the mapping, TCTR + LDE).
     """
-    return ((raw.astype(np.float32) / RAW_MAX) - mean) / std
+    x = raw.astype(np.float32)
+    if normalization == "fixed":
+        return ((x / RAW_MAX) - mean) / std
+    if normalization != "robust":
+        raise ValueError(f"unknown input normalization {normalization!r} (fixed | robust)")
+    if x.ndim < 2:
+        raise ValueError(f"raw_to_input: expected [..., H, W], got shape {raw.shape}")
+    flat = x.reshape(*x.shape[:-2], -1)
+    p25, p50, p75 = np.percentile(flat, (25.0, 50.0, 75.0), axis=-1, keepdims=True)
+    spread = np.maximum(p75 - p25, ROBUST_MIN_SPREAD)
+    return np.arcsinh((flat - p50) / spread).astype(np.float32).reshape(x.shape)

@@ -321,6 +321,7 @@ def train(
         Augmentation(tp.height, tp.width, tp.flip, tp.max_scale_crop),
         params.model.input_mean,
         params.model.input_std,
+        params.model.input_normalization,
         seed=tp.seed,
         with_depth=tp.mode == "supervised",
         loss_image_order=tp.loss_image_order,
