@@ -51,26 +51,26 @@ model:                      # depth and pose networks (docs/upstream.md: pose ne
   #   squeeze_each = shared encoder, each frame's deepest map squeezed 512->256, then concatenated (Monodepth2's own "shared"; 1.90M params) |
   #   concat_squeeze = shared encoder, both frames' maps concatenated, then one 1024->256 squeeze (upstream code's DispPoseResNet; 1.44M) |
   #   separate_encoder = own ResNet with the 2 frames stacked at conv1, early fusion (SC-SfMLearner; upstream's unused PoseResNet; 12.49M)
-  pose_net: squeeze_each
+  pose_net: concat_squeeze
   pose_scale: 0.01          # pose vector = pose_scale * raw decoder output (Monodepth2 / upstream: 0.01)
-  encoder_bn_updates: once  # once = each frame updates the shared encoder's batch-norm running stats once per step (3x) |
+  encoder_bn_updates: upstream  # once = each frame updates the shared encoder's batch-norm running stats once per step (3x) |
                             #   upstream = 11x per step in upstream's order (3 depth + 8 pose passes; replayed without gradient).
                             #   Training outputs and gradients are identical; only eval-mode networks differ. No effect with separate_encoder
 
 loss:                       # self-supervised loss, Eq. (3)-(9)
   ssim_weight: 0.85         # gamma in Eq. (4)
   lambda_gc: 0.5            # geometric consistency weight (paper: 0.5)
-  lambda_sm: 0.1            # smoothness weight (paper: 0.1)
+  lambda_sm: 0.01           # smoothness weight (official scripts: 0.01, the default here; paper text: 0.1)
   with_ssim: true           # SSIM term in L_pe
   with_mask: true           # M_gp = 1 - G_diff weighting
   with_auto_mask: true      # M_sp static-pixel mask
   num_scales: 1             # decoder scales used in the loss (upstream: 1)
   padding_mode: zeros       # grid_sample padding for warping: zeros | border
-  mean_over: valid_points   # denominator of L_rec, L_gc: valid_points = |V_p| (Eq. 7, 9) | masked_points = |V_p & M_sp| (upstream code)
-  image_normalization: unit # image every loss term sees: unit = mapped/255 in [0, 1] | upstream = (mapped/255 - 0.45)/0.225, the official Normalize (L1 clamp, SSIM constants, edge weights, auto-mask all on it)
-  out_of_view: blend        # warp samples of points outside the ref image: blend = bilinear border/padding mix, with gradient | zero = exactly 0, no gradient (upstream; needs padding_mode zeros)
-  smoothness: target_disparity  # L_sm on: target_disparity = mean-normalized target disparity (paper Eq. 5) | all_depth = mean-normalized depth of target + both references, summed (upstream code; its scripts use lambda_sm 0.01)
-  static_mask_ssim: as_pe    # auto-mask M_sp's unwarped error L_pe(I_t, I_s): as_pe = same L_pe as the warped side (Eq. 9) | always = always with SSIM (upstream code; differs only when with_ssim is false)
+  mean_over: masked_points   # denominator of L_rec, L_gc: valid_points = |V_p| (Eq. 7, 9) | masked_points = |V_p & M_sp| (upstream code)
+  image_normalization: upstream # image every loss term sees: unit = mapped/255 in [0, 1] | upstream = (mapped/255 - 0.45)/0.225, the official Normalize (L1 clamp, SSIM constants, edge weights, auto-mask all on it)
+  out_of_view: zero        # warp samples of points outside the ref image: blend = bilinear border/padding mix, with gradient | zero = exactly 0, no gradient (upstream; needs padding_mode zeros)
+  smoothness: all_depth  # L_sm on: target_disparity = mean-normalized target disparity (paper Eq. 5) | all_depth = mean-normalized depth of target + both references, summed (upstream code; its scripts use lambda_sm 0.01)
+  static_mask_ssim: always    # auto-mask M_sp's unwarped error L_pe(I_t, I_s): as_pe = same L_pe as the warped side (Eq. 9) | always = always with SSIM (upstream code; differs only when with_ssim is false)
   min_valid_fraction: 0.05  # a pair term with fewer valid pixels than this fraction is counted as degenerate (logged)
   silog_lambda: 0.5         # supervised mode: scale-invariant log loss weight (Eigen et al. 2014: 0.5; 1 = fully scale invariant)
 
@@ -88,7 +88,7 @@ train:                      # training loop (stage: train); paper setup: profile
   weight_decay: 0.0         # Adam weight decay
   flip: true                # random horizontal flip
   max_scale_crop: 0.15      # random scale-crop up to this fraction (upstream: 15%)
-  loss_image_order: map_then_augment  # map_then_augment: flip/crop/resize the cached full-frame mapping (fast) | augment_then_map: map each augmented raw group on the fly (upstream's order); docs/upstream.md
+  loss_image_order: augment_then_map  # map_then_augment: flip/crop/resize the cached full-frame mapping (fast) | augment_then_map: map each augmented raw group on the fly (upstream's order); docs/upstream.md
   num_workers: 0            # DataLoader workers (0: in-process; fastest on 2 cores; results do not depend on it)
   num_val_images: 3         # validation frames in the per-epoch MLflow panel (raw, mapped, predicted, GT)
   pose_lr_scale: 1.0        # Adam lr of the pose-only parameters (pose decoder, separate pose encoder) = lr * this (upstream: 1, one group)

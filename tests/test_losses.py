@@ -33,7 +33,17 @@ def _seed() -> None:
 
 @pytest.fixture
 def params() -> LossParams:
-    return load_params().loss
+    """The paper-faithful loss (Eq. 3-9 as written); the default params.yaml is the official
+    code's signal, whose switches the tests below set explicitly where they test them."""
+    return dataclasses.replace(
+        load_params().loss,
+        lambda_sm=0.1,
+        mean_over="valid_points",
+        image_normalization="unit",
+        out_of_view="blend",
+        smoothness="target_disparity",
+        static_mask_ssim="as_pe",
+    )
 
 
 def intrinsics(batch: int, h: int, w: int, f: float, dtype=torch.float32) -> torch.Tensor:
