@@ -6,6 +6,7 @@ Everything is deterministic and small (default 6 frames of 24×32 per sequence).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 from thermodepth.data import layout
+from thermodepth.params import Params, load_params
 
 # A minimal complete dataset: per scene type one training, one test, one validation-only sequence.
 SMALL_SEQUENCES: tuple[str, ...] = (
@@ -164,3 +166,24 @@ def processed_vivid(tmp_path: Path) -> Callable[..., Path]:
         return make_processed_vivid(tmp_path / f"vivid{next(counter)}", **kwargs)  # type: ignore[arg-type]
 
     return build
+
+
+def tiny_train_params(batch_size: int, epoch_size: int, num_val_images: int) -> Params:
+    """The project's params.yaml with a training run small enough for a test: 48×64, 3 epochs,
+    interval-1 groups (fixture sequences are short), CPU, in-process loading."""
+    base = load_params(Path(__file__).resolve().parents[1] / "params.yaml")
+    return dataclasses.replace(
+        base,
+        mapping=dataclasses.replace(base.mapping, interval=1, workers=1),
+        train=dataclasses.replace(
+            base.train,
+            height=48,
+            width=64,
+            batch_size=batch_size,
+            epochs=3,
+            epoch_size=epoch_size,
+            device="cpu",
+            num_workers=0,
+            num_val_images=num_val_images,
+        ),
+    )

@@ -639,7 +639,7 @@ def test_training_selects_best_pose_by_pose_score_not_ate(
 ) -> None:
     """Epoch 1 predicts the validation motion reversed (smallest ATE), epoch 2 the right
     direction with noise, epoch 3 no motion: best_pose.pt must hold epoch 2."""
-    from conftest import make_processed_vivid
+    from conftest import make_processed_vivid, tiny_train_params
     from thermodepth.mapcache import write_cache
     from thermodepth.training.loop import TrainPaths, train
 
@@ -648,22 +648,7 @@ def test_training_selects_best_pose_by_pose_score_not_ate(
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     monkeypatch.setenv("MLFLOW_DISABLE_TELEMETRY", "true")
     torch.set_num_threads(1)
-    base = load_params(ROOT / "params.yaml")
-    params = dataclasses.replace(
-        base,
-        mapping=dataclasses.replace(base.mapping, interval=1, workers=1),
-        train=dataclasses.replace(
-            base.train,
-            height=48,
-            width=64,
-            batch_size=1,
-            epochs=3,
-            epoch_size=1,
-            device="cpu",
-            num_workers=0,
-            num_val_images=0,
-        ),
-    )
+    params = tiny_train_params(batch_size=1, epoch_size=1, num_val_images=0)
     processed = make_processed_vivid(tmp_path / "data", n_frames=8, h=40, w=56)
     write_cache(processed, tmp_path / "mapped", "indoor", params.mapping)
     gt_rel = predict.gt_relative_poses(load_sequence(processed, "indoor_val1").poses)

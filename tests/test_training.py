@@ -20,14 +20,14 @@ import pytest
 import torch
 import yaml
 
-from conftest import make_processed_vivid
+from conftest import make_processed_vivid, tiny_train_params
 from thermodepth import config
 from thermodepth.checkpoint import load_checkpoint, load_model
 from thermodepth.data.preprocess import raw_to_input
 from thermodepth.data.processed import load_sequence
 from thermodepth.mapcache import open_cache, write_cache
 from thermodepth.mapping import map_group
-from thermodepth.params import Params, load_params
+from thermodepth.params import Params
 from thermodepth.training import dataset as ds
 from thermodepth.training.loop import TrainPaths, train
 from thermodepth.training.resume import decide_resume
@@ -50,22 +50,7 @@ def one_thread() -> Iterator[None]:
 
 @pytest.fixture(scope="module")
 def tiny_params() -> Params:
-    base = load_params(ROOT / "params.yaml")
-    return dataclasses.replace(
-        base,
-        mapping=dataclasses.replace(base.mapping, interval=1, workers=1),
-        train=dataclasses.replace(
-            base.train,
-            height=48,
-            width=64,
-            batch_size=2,
-            epochs=3,
-            epoch_size=2,
-            device="cpu",
-            num_workers=0,
-            num_val_images=1,
-        ),
-    )
+    return tiny_train_params(batch_size=2, epoch_size=2, num_val_images=1)
 
 
 @pytest.fixture(scope="module")
