@@ -113,9 +113,10 @@ class Validator:
         self.max_depth = params.eval.max_depth[scene]
         self.snippet = VAL_POSE_SNIPPET
         self.images = self._pick_images(cache, params.train.num_val_images)
-        self.constant_baseline = self._depth_baseline(np.ones_like)
         self.layout_prior = layout_prior(train_sequences, self.min_depth, self.max_depth)
-        self.layout_baseline = self._depth_baseline(lambda gt: self.layout_prior)
+        self.constant_baseline, self.layout_baseline = self._depth_baselines(
+            [np.ones_like, lambda gt: self.layout_prior]
+        )
         steps = pose_baseline_steps([s.poses for s in train_sequences])
         self.pose_baselines = {
             name: self._pose_summary(
@@ -132,21 +133,25 @@ class Validator:
         except NoValidPixelsError:
             return None  # a frame with no GT in range (e.g. all sky) says nothing about depth
 
-    def _depth_baseline(self, predict: Callable[[np.ndarray], np.ndarray]) -> dict[str, float]:
-        """Mean errors of an image-free prediction ``predict(gt)`` on every validation frame."""
-        rows = []
+    def _depth_baselines(
+        self, predictors: Sequence[Callable[[np.ndarray], np.ndarray]]
+    ) -> list[dict[str, float]]:
+        """Mean errors of image-free predictions ``predict(gt)`` on every validation frame, one
+        entry per predictor (each GT frame is read once for all of them)."""
+        rows: list[list[dict[str, float]]] = [[] for _ in predictors]
         for seq in self.sequences:
             for i in range(len(seq)):
                 gt = seq.read_depth(i)
-                row = self._errors(gt, predict(gt))
-                if row is not None:
-                    rows.append(row)
-        if not rows:
+                for out, predict in zip(rows, predictors, strict=True):
+                    row = self._errors(gt, predict(gt))
+                    if row is not None:
+                        out.append(row)
+        if not rows[0]:
             raise ValueError(
                 f"validation: no GT depth inside ({self.min_depth}, {self.max_depth}) m in any "
                 "validation frame"
             )
-        return mean_depth_errors(rows)
+        return [mean_depth_errors(r) for r in rows]
 
     def _pose_summary(
         self, relative: Callable[[ProcessedSequence], np.ndarray]
