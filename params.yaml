@@ -53,6 +53,9 @@ model:                      # depth and pose networks (docs/upstream.md: pose ne
   #   separate_encoder = own ResNet with the 2 frames stacked at conv1, early fusion (SC-SfMLearner; upstream's unused PoseResNet; 12.49M)
   pose_net: concat_squeeze
   pose_scale: 0.01          # pose vector = pose_scale * raw decoder output (Monodepth2 / upstream: 0.01)
+  pose_inputs: both_orders  # both_orders = pose(tgt, ref) and pose(ref, tgt) as two predictions (upstream, SC-SfMLearner) |
+                            #   time_ordered = one prediction per pair, earlier frame first, the other direction its exact inverse
+                            #   (as the pose evaluation calls it, frame i then i+1; docs/training.md: time order)
   encoder_bn_updates: upstream  # once = each frame updates the shared encoder's batch-norm running stats once per step (3x) |
                             #   upstream = 11x per step in upstream's order (3 depth + 8 pose passes; replayed without gradient).
                             #   Training outputs and gradients are identical; only eval-mode networks differ. No effect with separate_encoder

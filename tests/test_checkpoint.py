@@ -150,6 +150,28 @@ def test_incompatible_stored_params(tmp_path: Path, model: DepthPoseNet, params:
     assert "no_such_key" in _one_line_error(path)
 
 
+def test_keys_added_later_get_their_former_behaviour(
+    tmp_path: Path, model: DepthPoseNet, params: Params
+) -> None:
+    # A checkpoint written before model.pose_inputs (and the other added keys) existed; the
+    # network of that time had the squeeze_each pose head.
+    old = DepthPoseNet(
+        dataclasses.replace(params.model, pose_net="squeeze_each"), load_pretrained=False
+    )
+    path = _save(tmp_path / "old.pt", old, params)
+    state = torch.load(path, weights_only=True)
+    for section, key in ckpt.KEYS_ADDED:
+        del state["params"][section][key]
+    torch.save(state, path)
+    _, stored = ckpt.load_model(path, torch.device("cpu"))
+    for (section, key), value in ckpt.KEYS_ADDED.items():
+        assert getattr(getattr(stored, section), key) == value, (section, key)
+    # Only those keys: any other missing key still refuses the checkpoint, naming the key.
+    del state["params"]["train"]["lr"]
+    torch.save(state, path)
+    assert "train.lr" in _one_line_error(path)
+
+
 def test_failed_save_keeps_previous(
     tmp_path: Path, model: DepthPoseNet, params: Params, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -14,6 +14,7 @@ from thermodepth.geometry import (
     depth_consistency_warp,
     euler2mat,
     inverse_warp,
+    invert_pose_vec,
     invert_transform,
     mat2pose_vec,
     pose_vec2mat,
@@ -115,6 +116,17 @@ def test_pose_vector_round_trip_and_rigidity() -> None:
     torch.testing.assert_close(
         invert_transform(T) @ T, torch.eye(4, dtype=torch.float64).expand(16, 4, 4)
     )
+
+
+def test_invert_pose_vec_is_the_inverse_transform() -> None:
+    vec = torch.cat([torch.randn(8, 3), (torch.rand(8, 3) - 0.5) * 1.5], 1).double()
+    inv = invert_pose_vec(vec)
+    eye = torch.eye(4, dtype=torch.float64).expand(8, 4, 4)
+    torch.testing.assert_close(pose_vec2mat(inv) @ pose_vec2mat(vec), eye, atol=1e-12, rtol=0)
+    torch.testing.assert_close(invert_pose_vec(inv), vec, atol=1e-10, rtol=0)
+    # pure translation: the inverse is the negated translation
+    t = torch.tensor([[0.1, -0.2, 0.3, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    torch.testing.assert_close(invert_pose_vec(t), -t)
 
 
 def test_relative_pose_maps_tgt_points_into_ref_frame() -> None:

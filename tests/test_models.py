@@ -35,6 +35,7 @@ def model_params(
     pose_net: str = "squeeze_each",
     pose_scale: float = 0.01,
     encoder_bn_updates: str = "once",
+    pose_inputs: str = "both_orders",
 ) -> ModelParams:
     return ModelParams(
         encoder=encoder,  # type: ignore[arg-type]
@@ -44,6 +45,7 @@ def model_params(
         input_std=0.225,
         pose_net=pose_net,  # type: ignore[arg-type]
         pose_scale=pose_scale,
+        pose_inputs=pose_inputs,  # type: ignore[arg-type]
         encoder_bn_updates=encoder_bn_updates,  # type: ignore[arg-type]
     )
 
@@ -323,6 +325,26 @@ def test_predict_group_encodes_each_frame_once(pose_net: str, bn_updates: str) -
         for ref, pose, pose_inv in zip(refs, pred.poses, pred.poses_inv, strict=True):
             torch.testing.assert_close(pose, net.pose(tgt, ref), rtol=0, atol=0)
             torch.testing.assert_close(pose_inv, net.pose(ref, tgt), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("pose_net", POSE_NETS)
+def test_time_ordered_pose_inputs_ask_earlier_frame_first_and_invert(pose_net: str) -> None:
+    net = DepthPoseNet(model_params(pose_net=pose_net, pose_inputs="time_ordered")).eval()
+    before, tgt, after = (torch.randn(2, 1, 64, 80) for _ in range(3))
+    pose_calls = _count_calls(net.pose_decoder)
+    with torch.no_grad():
+        pred = net.predict_group(tgt, [before, after])
+        assert pose_calls[0] == 2  # one prediction per pair, not four
+        # the network only ever sees (earlier, later): tgt_T_before and after_T_tgt
+        torch.testing.assert_close(pred.poses_inv[0], net.pose(before, tgt), rtol=0, atol=0)
+        torch.testing.assert_close(pred.poses[1], net.pose(tgt, after), rtol=0, atol=0)
+        # the other direction is the exact inverse, not a second prediction
+        for fwd, inv in zip(pred.poses, pred.poses_inv, strict=True):
+            product = pose_vec2mat(fwd) @ pose_vec2mat(inv)
+            torch.testing.assert_close(product, torch.eye(4).expand(2, 4, 4), atol=1e-6, rtol=0)
+        assert (pred.poses[0] - net.pose(tgt, before)).abs().max() > 1e-6
+    with pytest.raises(ValueError, match="pose_inputs"):
+        DepthPoseNet(model_params(pose_inputs="random"))
 
 
 def test_separate_encoder_pose_loss_reaches_only_the_pose_network() -> None:

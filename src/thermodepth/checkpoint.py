@@ -34,6 +34,23 @@ from thermodepth.params import Params, params_from_dict
 FORMAT = "thermodepth-checkpoint/1"
 CHECKPOINT_NAMES: tuple[str, ...] = ("last", "best_depth", "best_pose")
 _REQUIRED_KEYS = ("format", "model", "epoch", "global_step", "params")
+# Params keys added after checkpoints of format /1 were first written, with the value that
+# reproduces the behaviour before the key existed. A stored params dict without one of them gets
+# that value (and only then), so older checkpoints keep loading; any other missing key is an error.
+KEYS_ADDED: dict[tuple[str, str], Any] = {
+    ("synth", "layout"): "unseen_rooms",
+    ("model", "input_normalization"): "fixed",
+    ("model", "pose_net"): "squeeze_each",
+    ("model", "pose_scale"): 0.01,
+    ("model", "pose_inputs"): "both_orders",
+    ("model", "encoder_bn_updates"): "once",
+    ("loss", "image_normalization"): "unit",
+    ("loss", "out_of_view"): "blend",
+    ("loss", "smoothness"): "target_disparity",
+    ("loss", "static_mask_ssim"): "as_pe",
+    ("train", "loss_image_order"): "map_then_augment",
+    ("train", "pose_lr_scale"): 1.0,
+}
 
 
 class CheckpointError(ValueError):
@@ -166,9 +183,18 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
 
 
 def checkpoint_params(state: dict[str, Any], path: str | Path) -> Params:
-    """The resolved :class:`Params` stored in a checkpoint (one-line error on a schema change)."""
+    """The resolved :class:`Params` stored in a checkpoint (one-line error on a schema change).
+
+    Keys of :data:`KEYS_ADDED` that the stored params lack get their former behaviour's value.
+    """
+    stored = state["params"]
+    if isinstance(stored, dict):
+        stored = {k: dict(v) if isinstance(v, dict) else v for k, v in stored.items()}
+        for (section, key), value in KEYS_ADDED.items():
+            if isinstance(stored.get(section), dict) and key not in stored[section]:
+                stored[section][key] = value
     try:
-        return params_from_dict(state["params"], source=f"{path} (stored params)")
+        return params_from_dict(stored, source=f"{path} (stored params)")
     except ParamsError as err:
         raise CheckpointError(
             f"{err} — the checkpoint was written by an incompatible version"

@@ -161,6 +161,18 @@ def invert_transform(a_T_b: Tensor) -> Tensor:
     return torch.cat([top, a_T_b[:, 3:, :]], dim=1)
 
 
+def invert_pose_vec(pose_vec: Tensor) -> Tensor:
+    """Pose vector of the inverse transform: ``mat2pose_vec(invert_transform(pose_vec2mat(v)))``.
+
+    Args:
+        pose_vec: ``[B, 6]`` ``[tx, ty, tz, rx, ry, rz]`` of ``a_T_b``.
+
+    Returns:
+        ``[B, 6]`` of ``b_T_a`` (differentiable; for ``|ry| < π/2``).
+    """
+    return mat2pose_vec(invert_transform(pose_vec2mat(pose_vec)))
+
+
 def relative_pose(world_T_tgt: Tensor, world_T_ref: Tensor) -> Tensor:
     """``ref_T_tgt = inv(world_T_ref) @ world_T_tgt`` from camera-to-world poses (as in files).
 

@@ -12,6 +12,14 @@ The pose network is selected by ``model.pose_net`` (:data:`POSE_NETS`):
   network of its own, a ResNet whose ``conv1`` takes the two frames stacked as 2 channels,
   followed by Monodepth2's pose decoder. The depth encoder gets no gradient from the pose.
 
+``model.pose_inputs`` says which frame orders the pose network is asked about in training
+(:meth:`DepthPoseNet.predict_group`): ``both_orders`` predicts ``pose(tgt, ref)`` and
+``pose(ref, tgt)`` separately (upstream's ``compute_pose_with_inv``), so the network itself must
+tell from the images which frame came first; ``time_ordered`` asks once per pair with the earlier
+frame first, the order the pose evaluation uses (frame i, then i+1), and takes the other direction
+as the exact inverse (:func:`thermodepth.geometry.invert_pose_vec`). Why it exists: docs/training.md
+("Time order").
+
 :class:`DepthPoseNet` owns the networks and exposes depth and pose as plain methods, so a
 training step computes each frame's depth-encoder features once and reuses them for depth and
 (shared-encoder heads) pose (:meth:`DepthPoseNet.predict_group`). Upstream ran the shared encoder
@@ -26,10 +34,11 @@ directly (:func:`load_imagenet_weights`). Nothing is ever downloaded.
 
 Example:
     >>> import torch
-    >>> from thermodepth.params import ModelParams
+    >>> from thermodepth.geometry import invert_pose_vec
+from thermodepth.params import ModelParams
     >>> p = ModelParams("resnet18", pretrained_weights=None, input_normalization="fixed",
     ...                 input_mean=0.45, input_std=0.225, pose_net="concat_squeeze",
-    ...                 pose_scale=0.01, encoder_bn_updates="once")
+    ...                 pose_scale=0.01, pose_inputs="both_orders", encoder_bn_updates="once")
     >>> net = DepthPoseNet(p).eval()
     >>> img = torch.zeros(2, 1, 64, 80)
     >>> feats = net.encode(img)
@@ -51,6 +60,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from thermodepth.geometry import invert_pose_vec
 from thermodepth.params import ModelParams
 
 # Disparity = DISP_ALPHA · sigmoid + DISP_BETA, as SC-SfMLearner's DispResNet (depth ∈ [0.1, 100]).
@@ -58,6 +68,8 @@ DISP_ALPHA = 10.0
 DISP_BETA = 0.01
 # model.pose_net values; see the module docstring. The first two share the depth encoder.
 POSE_NETS: tuple[str, ...] = ("squeeze_each", "concat_squeeze", "separate_encoder")
+# model.pose_inputs values; see the module docstring.
+POSE_INPUTS: tuple[str, ...] = ("both_orders", "time_ordered")
 # Monodepth2's pose decoder width (channels after the squeeze and in the pose convs).
 POSE_DECODER_CH = 256
 NUM_DEPTH_SCALES = 4
@@ -369,7 +381,12 @@ class DepthPoseNet(nn.Module):
         super().__init__()
         if params.pose_net not in POSE_NETS:
             raise ValueError(f"unknown pose_net {params.pose_net!r}; expected one of {POSE_NETS}")
+        if params.pose_inputs not in POSE_INPUTS:
+            raise ValueError(
+                f"unknown pose_inputs {params.pose_inputs!r}; expected one of {POSE_INPUTS}"
+            )
         self.pose_net = params.pose_net
+        self.pose_inputs = params.pose_inputs
         self.encoder_bn_updates = params.encoder_bn_updates
         self.encoder = ResNetEncoder(params.encoder)
         self.depth_decoder = DepthDecoder(self.encoder.num_ch_enc)
@@ -468,9 +485,14 @@ class DepthPoseNet(nn.Module):
         8 more times in the order of upstream's pose calls, so they end as after upstream's 11
         encoder passes (:func:`replay_upstream_bn_updates`); outputs and gradients are the same.
 
+        ``model.pose_inputs: time_ordered`` asks the pose network once per reference, earlier
+        frame first, and inverts that pose for the other direction (2 pose calls instead of 4).
+
         Args:
             tgt_img: ``[B, 1, H, W]`` network input of the target frame.
-            ref_imgs: references, each ``[B, 1, H, W]``.
+            ref_imgs: references, each ``[B, 1, H, W]``, in time order with the target in the
+                middle (the dataset's group order): the first ``len(ref_imgs) // 2`` precede
+                the target in time, the others follow it.
         """
         replay = self.training and self.shares_encoder and self.encoder_bn_updates == "upstream"
         with record_bn_batch_stats(self.encoder) if replay else nullcontext() as stats:
@@ -478,11 +500,25 @@ class DepthPoseNet(nn.Module):
             refs = [(r, self.encode(r)) for r in ref_imgs]
         if stats is not None:
             replay_upstream_bn_updates(stats, len(ref_imgs))
+        if self.pose_inputs == "both_orders":
+            poses = [self.pose(tgt_img, r, tgt_feats, f) for r, f in refs]
+            poses_inv = [self.pose(r, tgt_img, f, tgt_feats) for r, f in refs]
+        else:  # time_ordered
+            poses, poses_inv = [], []
+            for k, (r, f) in enumerate(refs):
+                if k < len(refs) // 2:  # ref before tgt: predict tgt_T_ref
+                    inv = self.pose(r, tgt_img, f, tgt_feats)
+                    fwd = invert_pose_vec(inv)
+                else:  # ref after tgt: predict ref_T_tgt
+                    fwd = self.pose(tgt_img, r, tgt_feats, f)
+                    inv = invert_pose_vec(fwd)
+                poses.append(fwd)
+                poses_inv.append(inv)
         return GroupPrediction(
             tgt_disps=self.depth(tgt_feats),
             ref_disps=[self.depth(f) for _, f in refs],
-            poses=[self.pose(tgt_img, r, tgt_feats, f) for r, f in refs],
-            poses_inv=[self.pose(r, tgt_img, f, tgt_feats) for r, f in refs],
+            poses=poses,
+            poses_inv=poses_inv,
         )
 
 

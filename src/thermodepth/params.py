@@ -134,6 +134,8 @@ class MappingParams:
 
 # Network input from raw counts: fixed (raw/2^14 - mean)/std, paper + official | robust per frame.
 InputNormalization = Literal["fixed", "robust"]
+# Frame order the pose network sees: both orders, 2 calls per pair (official) | earlier frame first.
+PoseInputs = Literal["both_orders", "time_ordered"]
 
 
 @dataclass(frozen=True)
@@ -147,6 +149,7 @@ class ModelParams:
     input_std: float
     pose_net: Literal["squeeze_each", "concat_squeeze", "separate_encoder"]
     pose_scale: float
+    pose_inputs: PoseInputs
     encoder_bn_updates: Literal["once", "upstream"]
 
     def __post_init__(self) -> None:
