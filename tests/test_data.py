@@ -100,7 +100,7 @@ def test_read_depth_npy(tmp_path: Path) -> None:
 
 def test_read_poses_and_tables(tmp_path: Path) -> None:
     p = tmp_path / "poses.txt"
-    rot = np.eye(3)[[1, 0, 2]]  # orthonormal
+    rot = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # a proper rotation
     good = np.hstack([rot, np.ones((3, 1))]).reshape(1, 12)
     np.savetxt(p, np.vstack([good, good]))
     assert read_poses(p, 2).shape == (2, 3, 4)

@@ -17,6 +17,7 @@ import yaml
 from thermodepth.config import ParamsError, from_mapping, to_dict
 from thermodepth.data import layout
 from thermodepth.data.extract import select_frames
+from thermodepth.fileio import OUTPUT_MARKER
 from thermodepth.params import SynthParams, load_params
 from thermodepth.synth import (
     default_sequence_names,
@@ -378,7 +379,9 @@ def test_raw_layout_written(tmp_path: Path) -> None:
     calib = yaml.safe_load((out / layout.RAW_CALIB).read_text())
     K = np.array(calib[layout.RAW_CALIB_KEY])
     assert K.shape == (3, 3) and K[0, 2] == pytest.approx(15.5)
-    names = sorted(p.name for p in out.iterdir() if p.name != "calibration")
+    names = sorted(
+        p.name for p in out.iterdir() if p.name not in ("calibration", OUTPUT_MARKER)
+    )
     assert names == sorted(default_sequence_names(2))
     assert "indoor_val2" in names and "outdoor_val2" in names
     for name in names:

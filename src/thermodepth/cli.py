@@ -236,6 +236,8 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``thermodepth`` console script; returns the exit code."""
+    from thermodepth.stage import USER_ERRORS, format_error
+
     args = _build_parser().parse_args(argv)
     if args.batch_size < 1:
         print(f"error: --batch-size must be >= 1, got {args.batch_size}", file=sys.stderr)
@@ -247,8 +249,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         written = run_infer(
             args.checkpoint, source, args.output, args.device, args.batch_size, args.scene
         )
-    except (ValueError, FileNotFoundError) as err:  # CheckpointError is a ValueError
-        print(f"error: {err}", file=sys.stderr)
+    except USER_ERRORS as err:  # CheckpointError is a ValueError; OSError: disk full, ...
+        print(f"error: {format_error(err)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

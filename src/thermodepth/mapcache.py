@@ -30,12 +30,13 @@ from tqdm import tqdm
 
 from thermodepth.data.layout import read_split
 from thermodepth.data.processed import load_sequence
-from thermodepth.fileio import atomic_dir, write_json
+from thermodepth.fileio import atomic_dir, check_disjoint, write_json
 from thermodepth.mapping import METHODS, apply_method
 from thermodepth.parallel import run_jobs
 from thermodepth.params import SCENE_TYPES, MappingParams
 
 MANIFEST = "manifest.json"
+WRITER = "map"  # the marker atomic_dir leaves in the cache (thermodepth.fileio)
 SPLITS: tuple[str, ...] = ("train", "val")
 _MANIFEST_KEYS = (
     "method", "n_bins", "clip_limit", "tile_grid", "interval", "sequence_length", "scene",
@@ -149,9 +150,10 @@ def write_cache(
     if params.method not in METHODS:
         raise ValueError(f"unknown mapping method {params.method!r}")
     processed_root, out_dir = Path(processed_root), Path(out_dir)
+    check_disjoint([out_dir], [processed_root])
     sequences = _sequences(processed_root, scene)
     clip = params.clip_for(scene)
-    with atomic_dir(out_dir) as tmp:
+    with atomic_dir(out_dir, WRITER) as tmp:
         jobs = [
             _SequenceJob(
                 processed_root=processed_root,

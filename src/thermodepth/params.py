@@ -15,15 +15,33 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
-from thermodepth.config import ParamsError, from_mapping
+from thermodepth.config import from_mapping, load_yaml_file
 
 SceneType = Literal["indoor", "outdoor"]
 SCENE_TYPES: tuple[str, ...] = ("indoor", "outdoor")
 # train.loss_image_order (thermodepth.training.dataset): whether the loss images are mapped before
 # or after the shared flip / scale-crop / resize.
 LossImageOrder = Literal["map_then_augment", "augment_then_map"]
+
+
+# Seeds go to numpy/torch/python generators; numpy's legacy seeding takes [0, 2^32).
+MAX_SEED = 2**32 - 1
+# The smallest training frame the network runs at: the encoder's stride-32 map must be at least
+# 2 px wide for the decoder's reflection padding, so 33 px, rounded up to a multiple of 8.
+MIN_NETWORK_SIZE = 40
+# CLAHE tiles (mapping.tile_grid per side) must hold pixels; OpenCV pads the image up to the
+# grid, so a grid of 1000 on 256x320 takes minutes (issue 12). Upstream and paper: 8.
+MAX_TILE_GRID = 64
+# TCTR histogram bins: more bins than 16-bit raw levels add time and nothing else.
+MAX_N_BINS = 2**16
+# extract.raw_root goes into a shell command (dvc.yaml cmd, single-quoted there): characters
+# that would end the quoting or the line are refused.
+_SHELL_UNSAFE = ("'", "\n", "\r", "\x00")
+
+
+def _seed(name: str, value: int) -> None:
+    if not 0 <= value <= MAX_SEED:
+        raise ValueError(f"{name} must be in [0, 2^32 - 1], got {value}")
 
 
 def _positive(**values: float) -> None:
@@ -67,6 +85,7 @@ class SynthParams:
 
     def __post_init__(self) -> None:
         # Checked here, before any rendering: a bad value fails in one line naming the key.
+        _seed("seed", self.seed)
         if self.height < 16 or self.width < 16:
             raise ValueError(f"height and width must be >= 16 px, got {self.height}x{self.width}")
         _scene_table("frames_per_sequence", self.frames_per_sequence)
@@ -99,6 +118,11 @@ class ExtractParams:
             raise ValueError(f"min_speed must be >= 0, got {self.min_speed}")
         if not self.raw_root:
             raise ValueError("raw_root must name a directory")
+        bad = [c for c in _SHELL_UNSAFE if c in self.raw_root]
+        if bad:
+            raise ValueError(
+                f"raw_root must not contain {bad[0]!r} (it is quoted into dvc.yaml's shell command)"
+            )
 
 
 @dataclass(frozen=True)
@@ -120,6 +144,10 @@ class MappingParams:
             interval=self.interval,
             workers=self.workers,
         )
+        if self.tile_grid > MAX_TILE_GRID:
+            raise ValueError(f"tile_grid must be <= {MAX_TILE_GRID}, got {self.tile_grid}")
+        if self.n_bins > MAX_N_BINS:
+            raise ValueError(f"n_bins must be <= {MAX_N_BINS} (16-bit levels), got {self.n_bins}")
         # Groups are t + interval·j, j in [-m, m]: an odd length with the target in the middle.
         if self.sequence_length < 3 or self.sequence_length % 2 == 0:
             raise ValueError(f"sequence_length must be odd and >= 3, got {self.sequence_length}")
@@ -241,6 +269,12 @@ class TrainParams:
             raise ValueError(
                 f"height and width must be multiples of 8, got {self.height}x{self.width}"
             )
+        if min(self.height, self.width) < MIN_NETWORK_SIZE:
+            raise ValueError(
+                f"height and width must be >= {MIN_NETWORK_SIZE} (the smallest frame the "
+                f"network runs at), got {self.height}x{self.width}"
+            )
+        _seed("seed", self.seed)
         if not all(0.0 <= b < 1.0 for b in self.betas):
             raise ValueError(f"betas must be in [0, 1), got {list(self.betas)}")
         if self.weight_decay < 0 or self.max_scale_crop < 0:
@@ -300,12 +334,7 @@ class Params:
 def load_params(path: str | Path = "params.yaml") -> Params:
     """Read and validate ``params.yaml``; any schema problem is one ``ParamsError`` line."""
     path = Path(path)
-    try:
-        data: Any = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ParamsError(f"{path}: file not found") from None
-    except yaml.YAMLError as err:
-        raise ParamsError(f"{path}: not valid YAML ({err})") from None
+    data: Any = load_yaml_file(path, "params file")
     return from_mapping(Params, data, source=str(path), prefix="")
 
 

@@ -22,6 +22,7 @@ import functools
 import logging
 import os
 import shutil
+from collections import Counter
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -32,10 +33,15 @@ import numpy as np
 
 from thermodepth.config import to_dict
 from thermodepth.data import layout, processed, raw, splits
-from thermodepth.data.files import read_depth_npy, read_thermal_png
+from thermodepth.data.files import (
+    check_intrinsics_for_size,
+    png_size,
+    read_depth_npy,
+    read_thermal_png,
+)
 from thermodepth.data.preprocess import resize_thermal
 from thermodepth.data.resample import resize_depth, scale_intrinsics
-from thermodepth.fileio import atomic_dir, write_json, write_text
+from thermodepth.fileio import atomic_dir, check_disjoint, write_json, write_text
 from thermodepth.parallel import run_jobs
 from thermodepth.params import ExtractParams
 
@@ -43,6 +49,7 @@ log = logging.getLogger("thermodepth.extract")
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "thermodepth-processed/1"
+WRITER = "extract"  # the marker atomic_dir leaves in the processed root (thermodepth.fileio)
 # Upstream deletes a prepared sequence with fewer than 3 frames (prepare_train_data_VIVID.py):
 # it cannot form a single group of target + references.
 MIN_KEPT_FRAMES = 3
@@ -87,6 +94,11 @@ def read_frame_list(path: str | Path) -> list[str]:
     except FileNotFoundError:
         raise ValueError(
             f"{path}: well-lit frame list not found (extract.well_lit_frames)"
+        ) from None
+    except (OSError, UnicodeDecodeError) as err:
+        cause = err.strerror if isinstance(err, OSError) else "not a text file"
+        raise ValueError(
+            f"{path}: cannot read the well-lit frame list (extract.well_lit_frames): {cause}"
         ) from None
     stems: list[str] = []
     for tok in tokens:
@@ -168,10 +180,11 @@ def process_sequence(job: SequenceJob, out_root: Path) -> dict[str, Any]:
     stats: dict[str, Any] = {"source_frames": len(frames), "kept_frames": len(keep)}
     if len(keep) < MIN_KEPT_FRAMES:
         return stats
-    src_shape = read_thermal_png(frames[keep[0]]).shape
+    src_shape = _common_frame_size([frames[i] for i in keep])
     depth_shape = _depth_shape(job, depth_paths[keep[0]], src_shape)
     stats["source_size"] = list(src_shape)
-    K = scale_intrinsics(K_src, src_shape, size)
+    where = str(job.root / layout.RAW_CALIB) if job.source == "raw" else str(job.root / job.name)
+    K = scale_intrinsics(check_intrinsics_for_size(K_src, src_shape, where), src_shape, size)
     out = out_root / job.out_name
     (out / layout.PROC_THERMAL_DIR).mkdir(parents=True)
     (out / layout.PROC_DEPTH_DIR).mkdir()
@@ -190,6 +203,21 @@ def process_sequence(job: SequenceJob, out_root: Path) -> dict[str, Any]:
             np.save(npy, resize_depth(depth, *size))
     _write_sequence_meta(out, poses[keep], K)
     return stats
+
+
+def _common_frame_size(frames: list[Path]) -> tuple[int, int]:
+    """The frame size of a sequence: that of most of its frames (read from the PNG headers, so
+    the odd frame is the one blamed even when it comes first)."""
+    sizes = [png_size(f) for f in frames]
+    common = Counter(sizes).most_common(1)[0][0]
+    for frame, hw in zip(frames, sizes, strict=True):
+        if hw != common:
+            n = sizes.count(common)
+            raise ValueError(
+                f"{frame}: thermal frame has shape {hw}, but {n} of the sequence's {len(frames)} "
+                f"frames have {common} (one size per sequence)"
+            )
+    return common
 
 
 def _is_canonical(depth_path: Path) -> bool:
@@ -295,7 +323,16 @@ def extract(raw_root: str | Path, out_dir: str | Path, params: ExtractParams) ->
         ValueError: any invalid input (one line naming the file and the cause); ``out_dir`` is
             then left as it was (absent, or the previous complete output).
     """
-    root = Path(raw_root)
+    root, out = Path(raw_root), Path(out_dir)
+    try:
+        check_disjoint([out], [root, params.well_lit_frames])
+    except ValueError as err:
+        # A processed root is accepted as input, but never the stage's own output: DVC removes
+        # a stage's outputs before running it, so the input would be gone (issue 12).
+        raise ValueError(
+            f"{err} (extract.raw_root may be an already-processed root, but not this output or "
+            "a folder around or inside it)"
+        ) from None
     size = (params.height, params.width)
     source, names = _discover(root)
     warns: list[str] = []
@@ -325,7 +362,7 @@ def extract(raw_root: str | Path, out_dir: str | Path, params: ExtractParams) ->
     if lit_source is not None:
         jobs.append(job(name=lit_source, out_name=splits.WELL_LIT_SEQ, only_stems=lit_stems))
 
-    with atomic_dir(Path(out_dir)) as tmp:
+    with atomic_dir(out, WRITER) as tmp:
         results = run_jobs(
             functools.partial(process_sequence, out_root=tmp), jobs, params.workers, "extract"
         )

@@ -6,16 +6,51 @@ wrapped in :func:`thermodepth.stage.run_stage` exits with that line and nothing 
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
+
+from thermodepth.config import ParamsError, load_yaml_text
 
 # Every PNG ends with an empty IEND chunk (length 0, type "IEND", CRC); a file cut short anywhere
 # loses it, even where the decoder would still return a partial image.
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
+# The largest thermal frame decoded: 4096 x 4096 (32 MiB as uint16; ViViD's camera is 640x512).
+# A PNG header can claim 40000 x 40000 in a 780 KB file (a decompression bomb): the size is read
+# from the IHDR chunk and refused before anything is decoded.
+MAX_FRAME_SIDE = 4096
+MAX_FRAME_PIXELS = MAX_FRAME_SIDE * MAX_FRAME_SIDE
+
+
+def png_size(path: str | Path, head: bytes | None = None) -> tuple[int, int]:
+    """``(H, W)`` from a PNG's IHDR chunk (the first 24 bytes), without decoding anything.
+
+    Raises:
+        ValueError: not a PNG, or a size beyond :data:`MAX_FRAME_SIDE` / :data:`MAX_FRAME_PIXELS`.
+    """
+    path = Path(path)
+    if head is None:
+        try:
+            with path.open("rb") as fh:
+                head = fh.read(24)
+        except OSError as err:
+            raise ValueError(f"{path}: cannot read thermal frame ({err.strerror})") from None
+    if not head.startswith(_PNG_SIGNATURE):
+        raise ValueError(f"{path}: not a PNG file (corrupt thermal frame)")
+    if len(head) < 24 or head[12:16] != b"IHDR":
+        raise ValueError(f"{path}: corrupt PNG (no IHDR header)")
+    width, height = struct.unpack(">II", head[16:24])
+    if width == 0 or height == 0:
+        raise ValueError(f"{path}: PNG header claims a {height}x{width} image")
+    if max(width, height) > MAX_FRAME_SIDE or width * height > MAX_FRAME_PIXELS:
+        raise ValueError(
+            f"{path}: PNG header claims {height}x{width} pixels, more than the "
+            f"{MAX_FRAME_SIDE}x{MAX_FRAME_SIDE} a thermal frame may have; not decoded"
+        )
+    return height, width
 
 
 def read_thermal_png(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
@@ -36,6 +71,7 @@ def read_thermal_png(path: str | Path, shape: tuple[int, int] | None = None) -> 
         raise ValueError(f"{path}: cannot read thermal frame ({err.strerror})") from None
     if not data.startswith(_PNG_SIGNATURE):
         raise ValueError(f"{path}: not a PNG file (corrupt thermal frame)")
+    png_size(path, data[:24])  # refuse a decompression bomb before decoding
     if not data.endswith(_PNG_IEND):
         raise ValueError(f"{path}: truncated PNG (no IEND chunk at the end)")
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
@@ -129,20 +165,24 @@ def read_table(path: str | Path, columns: int, what: str) -> np.ndarray:
     return table
 
 
-def read_poses(path: str | Path, min_rows: int) -> np.ndarray:
+def read_poses(path: str | Path, rows: int) -> np.ndarray:
     """Read camera-to-world poses (rows of 12 = a flattened 3×4 ``[R|t]``) → float64 ``[N, 3, 4]``.
 
     Args:
         path: the poses text file.
-        min_rows: the number of frames the rows must cover (row ``i`` = ``i``-th sorted frame).
+        rows: the number of frames; the file must have exactly one row per frame (row ``i`` =
+            ``i``-th frame): an extra or a missing row means poses and frames are misaligned.
 
     Raises:
-        ValueError: wrong column count, fewer rows than ``min_rows``, or a rotation block that is
-            not a rotation (columns in the wrong order, a 4×4 file flattened, ...).
+        ValueError: wrong column count, a row count other than ``rows``, or a rotation block that
+            is not a proper rotation (columns in the wrong order, a 4×4 file flattened, a
+            reflection with det = -1, ...).
     """
     table = read_table(path, 12, "poses")
-    if len(table) < min_rows:
-        raise ValueError(f"{path}: {len(table)} pose rows for {min_rows} frames")
+    if len(table) != rows:
+        raise ValueError(
+            f"{path}: {len(table)} pose rows for {rows} frames (one row per frame, in order)"
+        )
     poses = table.reshape(-1, 3, 4)
     rot = poses[:, :, :3]
     # 1e-3: poses are stored with ~7 significant digits; a wrong layout is off by O(1).
@@ -153,7 +193,47 @@ def read_poses(path: str | Path, min_rows: int) -> np.ndarray:
             f"{path}: row {bad[0] + 1}: the 3x3 block is not a rotation (|R^T R - I| = "
             f"{err[bad[0]]:.3g}); expected rows of a flattened camera-to-world [R|t]"
         )
+    det = np.linalg.det(rot)
+    flipped = np.flatnonzero(det < 0)
+    if flipped.size:  # R^T R = I holds for reflections too
+        raise ValueError(
+            f"{path}: row {flipped[0] + 1}: the 3x3 block is a reflection (det = "
+            f"{det[flipped[0]]:.3g}), not a rotation; expected a right-handed camera-to-world [R|t]"
+        )
     return poses
+
+
+# Plausible pinhole cameras for a frame of W x H pixels: the principal point inside the image
+# (a margin of half the frame for crops), focal lengths between 1/100 and 100 frame sizes
+# (fields of view from ~179 deg to ~0.6 deg). Outside that, K is a unit or a layout error.
+_PP_MARGIN = 0.5
+_FOCAL_RANGE = (1e-2, 1e2)
+
+
+def check_intrinsics_for_size(K: np.ndarray, shape: tuple[int, int], source: str) -> np.ndarray:
+    """Validate ``K [3, 3]`` against the frame size ``(H, W)`` it belongs to → float64 ``K``.
+
+    Raises:
+        ValueError: the principal point far outside the image, or a focal length outside
+            1/100 .. 100 times the frame size (e.g. 1e-300, or a K of another resolution).
+    """
+    K = check_intrinsics(K, source)
+    h, w = shape
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if not (-_PP_MARGIN * w <= cx <= (1 + _PP_MARGIN) * w) or not (
+        -_PP_MARGIN * h <= cy <= (1 + _PP_MARGIN) * h
+    ):
+        raise ValueError(
+            f"{source}: principal point ({cx:.6g}, {cy:.6g}) lies far outside the {w}x{h} frame"
+        )
+    size = max(h, w)
+    lo, hi = _FOCAL_RANGE
+    if not (lo * size <= fx <= hi * size and lo * size <= fy <= hi * size):
+        raise ValueError(
+            f"{source}: focal lengths ({fx:.6g}, {fy:.6g}) px are implausible for a {w}x{h} frame "
+            f"(expected {lo * size:.3g} .. {hi * size:.3g})"
+        )
+    return K
 
 
 def check_intrinsics(K: np.ndarray, source: str) -> np.ndarray:
@@ -189,12 +269,15 @@ def read_calibration_K(path: str | Path, key: str) -> np.ndarray:
     """
     path = Path(path)
     try:
+        if path.is_file() and path.stat().st_size > _MAX_CALIBRATION_BYTES:
+            raise ValueError(f"{path}: {path.stat().st_size} bytes, too large for a calibration")
         text = path.read_text()
     except FileNotFoundError:
         raise ValueError(f"{path}: calibration file not found") from None
     except (OSError, UnicodeDecodeError) as err:
-        raise ValueError(f"{path}: cannot read calibration file ({err})") from None
-    data = _parse_calibration(text)
+        cause = err.strerror if isinstance(err, OSError) else "not UTF-8 text"
+        raise ValueError(f"{path}: cannot read calibration file ({cause})") from None
+    data = _parse_calibration(text, str(path))
     if key not in data:
         raise ValueError(f"{path}: malformed calibration: no '{key}' entry")
     value = data[key]
@@ -216,15 +299,23 @@ def read_calibration_K(path: str | Path, key: str) -> np.ndarray:
         raise ValueError(str(err)) from None
 
 
-def _parse_calibration(text: str) -> dict[str, object]:
-    """Calibration text → mapping: plain YAML, then OpenCV YAML, then ``key: value`` lines."""
+# ViViD's calibration is ~1 KB; anything past this is not a calibration file.
+_MAX_CALIBRATION_BYTES = 100_000
+
+
+def _parse_calibration(text: str, source: str) -> dict[str, object]:
+    """Calibration text → mapping: plain YAML, then OpenCV YAML, then ``key: value`` lines.
+
+    YAML is read with the project's bounded loader (no alias bombs, no duplicate keys)."""
     # OpenCV FileStorage: a "%YAML:1.0" directive and "!!opencv-matrix" tags PyYAML rejects.
     opencv = "\n".join(ln for ln in text.splitlines() if not ln.startswith("%"))
     opencv = opencv.replace("!!opencv-matrix", "")
     for candidate in (text, opencv):
         try:
-            data = yaml.safe_load(candidate)
-        except yaml.YAMLError:
+            data = load_yaml_text(candidate, source)
+        except ParamsError as err:
+            if "alias" in str(err) or "duplicate key" in str(err):
+                raise ValueError(str(err)) from None
             continue
         if isinstance(data, dict):
             return data

@@ -23,7 +23,11 @@ file belongs to the ``i``-th frame of that list.
 
 from __future__ import annotations
 
+import logging
+import re
 from pathlib import Path
+
+log = logging.getLogger("thermodepth.data")
 
 # --- raw ViViD layout -------------------------------------------------------------------------
 RAW_CALIB = Path("calibration") / "calib_ther_to_rgb.yaml"
@@ -63,6 +67,41 @@ def read_split(root: str | Path, split: str, scene: str) -> list[str]:
     return [n for n in names if n and not n.startswith("#")]
 
 
+_DIGITS = re.compile(r"(\d+)")
+
+
+def frame_sort_key(path: Path) -> tuple[tuple[int, int | str], ...]:
+    """Natural order of frame names: numbers compare as numbers (``2.png`` before ``10.png``),
+    so unpadded names keep their time order (a lexical sort puts 10, 11, 12 before 2)."""
+    parts = _DIGITS.split(path.name)
+    return tuple((1, int(p)) if p.isdigit() else (0, p) for p in parts if p)
+
+
 def sorted_frames(directory: str | Path, suffix: str) -> list[Path]:
-    """Sorted files with ``suffix`` (e.g. ``".png"``) in ``directory``."""
-    return sorted(Path(directory).glob(f"*{suffix}"))
+    """Frame files with ``suffix`` (e.g. ``".png"``) in ``directory``, in natural order.
+
+    Only regular files (or links to them) count: a folder, or a link to one, named ``x.png`` is
+    not a frame. Entries that are not frames but look meant as one — another case of the
+    suffix (``000003.PNG``), a folder named like a frame — are logged as ignored (one warning
+    per folder), since a dropped frame shifts every later pose by one.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    frames: list[Path] = []
+    ignored: list[str] = []
+    for entry in directory.iterdir():
+        if entry.name.endswith(suffix) and entry.is_file():
+            frames.append(entry)
+        elif entry.name.lower().endswith(suffix.lower()):
+            ignored.append(entry.name)
+    if ignored:
+        shown = ", ".join(sorted(ignored)[:3]) + (", ..." if len(ignored) > 3 else "")
+        log.warning(
+            "%s: %d entries ignored, not %s frame files (%s)",
+            directory,
+            len(ignored),
+            suffix,
+            shown,
+        )
+    return sorted(frames, key=frame_sort_key)

@@ -20,7 +20,13 @@ from pathlib import Path
 import numpy as np
 
 from thermodepth.data import layout
-from thermodepth.data.files import read_depth_npy, read_intrinsics_txt, read_poses, read_thermal_png
+from thermodepth.data.files import (
+    check_intrinsics_for_size,
+    read_depth_npy,
+    read_intrinsics_txt,
+    read_poses,
+    read_thermal_png,
+)
 
 
 class ProcessedSequence:
@@ -30,7 +36,7 @@ class ProcessedSequence:
         root: the processed root.
         name: sequence name.
         path: ``<root>/<name>``.
-        frames: sorted thermal PNG paths (``N``).
+        frames: thermal PNG paths in numeric order (``N``).
         poses: float64 ``[N, 3, 4]`` camera-to-world ``[R|t]`` of each frame.
         K: float64 ``[3, 3]`` intrinsics at the processed size.
         height, width: size of every frame (that of the first; others are checked on read).
@@ -48,16 +54,12 @@ class ProcessedSequence:
         if not self.frames:
             raise ValueError(f"{self.path / layout.PROC_THERMAL_DIR}: no thermal .png frames")
         poses_path = self.path / layout.PROC_POSES
-        poses = read_poses(poses_path, min_rows=len(self.frames))
-        if len(poses) != len(self.frames):
-            raise ValueError(
-                f"{poses_path}: {len(poses)} pose rows for {len(self.frames)} frames "
-                "(row i must be the i-th sorted frame)"
-            )
-        self.poses: np.ndarray = poses
-        self.K: np.ndarray = read_intrinsics_txt(self.path / layout.PROC_CAM)
+        self.poses: np.ndarray = read_poses(poses_path, rows=len(self.frames))
+        cam = self.path / layout.PROC_CAM
         first = read_thermal_png(self.frames[0])
         self.height, self.width = first.shape
+        K = read_intrinsics_txt(cam)
+        self.K: np.ndarray = check_intrinsics_for_size(K, first.shape, str(cam))
         self._stack: np.ndarray | None = None
 
     def __len__(self) -> int:

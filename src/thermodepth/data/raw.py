@@ -1,9 +1,10 @@
 """Readers of the raw ViViD layout (see :mod:`thermodepth.data.layout`), with validation.
 
-Frames of a sequence are the sorted ``Thermal/data/*.png`` files; row ``i`` of
+Frames of a sequence are the ``Thermal/data/*.png`` files in numeric order; row ``i`` of
 ``poses_thermal.txt`` and value ``i`` of ``avg_velocity_thermal.txt`` belong to the ``i``-th of
-them (upstream reads rows ``0..N-1`` for frames ``000001..``). Extra trailing rows are ignored,
-as upstream does; fewer rows than frames is an error.
+them (upstream reads rows ``0..N-1`` for frames ``000001..``). So that this pairing cannot slip,
+frame stems must be consecutive integers and both files must have exactly one row per frame
+(upstream ignores extra rows; a missing frame would then shift every later pose by one).
 """
 
 from __future__ import annotations
@@ -59,24 +60,45 @@ def read_calibration(root: str | Path) -> np.ndarray:
     return read_calibration_K(Path(root) / layout.RAW_CALIB, layout.RAW_CALIB_KEY)
 
 
+def check_consecutive(frames: tuple[Path, ...]) -> None:
+    """Raw frame stems must be consecutive integers (``000001, 000002, ...``): the poses and
+    speeds are matched to frames by position, so a gap would misalign every later frame."""
+    try:
+        numbers = [int(p.stem) for p in frames]
+    except ValueError:
+        bad = next(p for p in frames if not p.stem.isdigit())
+        raise ValueError(f"{bad}: raw frame names must be numbers (e.g. 000001.png)") from None
+    for i in range(1, len(numbers)):
+        prev, num = numbers[i - 1], numbers[i]
+        if num != prev + 1:
+            cause = "a duplicate frame number" if num == prev else f"frame {prev + 1} is missing"
+            raise ValueError(
+                f"{frames[i]}: frame numbers are not consecutive after {prev} ({cause}); poses "
+                "and speeds belong to frames by position"
+            )
+
+
 def load_raw_sequence(root: str | Path, name: str) -> RawSequence:
     """Read and validate the frame list, poses and speeds of raw sequence ``name``.
 
     Raises:
-        ValueError: no frames; poses with the wrong column count or fewer rows than frames;
-            a velocity file shorter than the frame list or with negative/non-finite speeds.
+        ValueError: no frames; frame numbers that are not consecutive; poses with the wrong
+            column count or not one row per frame; a velocity file with another length than
+            the frame list or with negative/non-finite speeds.
     """
     path = Path(root) / name
     frames = tuple(layout.sorted_frames(path / layout.RAW_THERMAL_DIR, ".png"))
     if not frames:
         raise ValueError(f"{path / layout.RAW_THERMAL_DIR}: no thermal .png frames")
     n = len(frames)
-    poses = read_poses(path / layout.RAW_POSES, min_rows=n)[:n]
+    check_consecutive(frames)
+    poses = read_poses(path / layout.RAW_POSES, rows=n)
     vel_path = path / layout.RAW_VELOCITY
     speeds = read_table(vel_path, 1, "velocity")[:, 0]
-    if len(speeds) < n:
-        raise ValueError(f"{vel_path}: {len(speeds)} velocity values for {n} frames")
-    speeds = speeds[:n]
+    if len(speeds) != n:
+        raise ValueError(
+            f"{vel_path}: {len(speeds)} velocity values for {n} frames (one per frame, in order)"
+        )
     if (speeds < 0).any():
         first = int(np.flatnonzero(speeds < 0)[0])
         raise ValueError(f"{vel_path}: value {first + 1}: negative speed {speeds[first]}")

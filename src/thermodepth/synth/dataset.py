@@ -24,6 +24,8 @@ from thermodepth.params import SynthParams
 from thermodepth.synth.render import iter_frames, plan_sequence
 from thermodepth.synth.sequences import default_sequence_names, parse_sequence
 
+WRITER = "synthesize"  # the marker atomic_dir leaves in the raw root (thermodepth.fileio)
+
 
 @dataclass(frozen=True)
 class SequenceReport:
@@ -86,7 +88,7 @@ def write_dataset(
     if len(set(names)) != len(names):
         raise ValueError("write_dataset: duplicate sequence names")
     h, w = params.height, params.width
-    with atomic_dir(out_root) as tmp:
+    with atomic_dir(out_root, WRITER) as tmp:
         write_calibration(tmp, plan_sequence(names[0], params, 1).K if names else np.eye(3))
         reports = run_jobs(
             functools.partial(write_sequence, tmp, params=params),
