@@ -16,6 +16,7 @@ import argparse
 from pathlib import Path
 
 from thermodepth.evaluation import CONSTANT, LAYOUT, OURS, evaluate_depth
+from thermodepth.fileio import check_disjoint
 from thermodepth.params import SCENE_TYPES, load_params
 from thermodepth.stage import run_stage
 
@@ -29,6 +30,9 @@ def main() -> None:
     parser.add_argument("--figure", type=Path, required=True, help="qualitative figure PNG")
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
     args = parser.parse_args()
+    check_disjoint(
+        [args.metrics, args.figure], [args.processed_root, args.checkpoint_dir, args.params]
+    )
     params = load_params(args.params)
     out = evaluate_depth(
         args.processed_root, args.checkpoint_dir, args.scene, params, args.metrics, args.figure

@@ -15,6 +15,7 @@ import logging
 from pathlib import Path
 
 from thermodepth.data.extract import extract
+from thermodepth.fileio import check_disjoint
 from thermodepth.params import load_params
 from thermodepth.stage import run_stage
 
@@ -26,6 +27,7 @@ def main() -> None:
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="warning: %(message)s")
+    check_disjoint([args.out_dir], [args.params])
     params = load_params(args.params).extract
     manifest = extract(args.raw_root, args.out_dir, params)
     seqs = manifest["sequences"]

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from thermodepth.fileio import check_disjoint
 from thermodepth.mapcache import write_cache
 from thermodepth.params import SCENE_TYPES, load_params
 from thermodepth.stage import run_stage
@@ -25,6 +26,7 @@ def main() -> None:
     parser.add_argument("--scene", required=True, choices=SCENE_TYPES)
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
     args = parser.parse_args()
+    check_disjoint([args.out_dir], [args.params])
     params = load_params(args.params).mapping
     manifest = write_cache(args.processed_root, args.out_dir, args.scene, params)
     groups = sum(s["groups"] for s in manifest["sequences"].values())

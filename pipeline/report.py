@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 
 from thermodepth.evaluation import write_report
+from thermodepth.fileio import check_disjoint
 from thermodepth.stage import run_stage
 
 
@@ -18,6 +19,7 @@ def main() -> None:
     parser.add_argument("metrics_dir", type=Path, help="folder with depth_*.json, pose_*.json")
     parser.add_argument("out", type=Path, help="markdown file to write")
     args = parser.parse_args()
+    check_disjoint([args.out], [args.metrics_dir])
     print(f"{write_report(args.metrics_dir, args.out)}: written")
 
 

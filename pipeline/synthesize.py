@@ -13,6 +13,7 @@ import argparse
 import time
 from pathlib import Path
 
+from thermodepth.fileio import check_disjoint
 from thermodepth.params import load_params
 from thermodepth.stage import run_stage
 from thermodepth.synth import write_dataset
@@ -23,6 +24,7 @@ def main() -> None:
     parser.add_argument("out_root", type=Path, help="raw ViViD-layout root (replaced on success)")
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
     args = parser.parse_args()
+    check_disjoint([args.out_root], [args.params])
     params = load_params(args.params).synth
     start = time.perf_counter()
     reports = write_dataset(args.out_root, params)

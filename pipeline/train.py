@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from thermodepth.fileio import check_disjoint, exclusive_lock
 from thermodepth.params import SCENE_TYPES, load_params
 from thermodepth.stage import run_stage
 from thermodepth.training.loop import TrainPaths, train
@@ -32,7 +33,12 @@ def main() -> None:
     paths = TrainPaths(
         args.processed_root, args.cache_dir, args.checkpoint_dir, args.metrics, args.figure
     )
-    train(paths, args.scene, params)
+    outputs = [args.checkpoint_dir, args.metrics, args.figure]
+    check_disjoint(outputs, [args.processed_root, args.cache_dir, args.params])
+    # One trainer per checkpoint folder: a second `dvc repro` (e.g. after killing only the dvc
+    # process) would otherwise train into the same last.pt at the same time.
+    with exclusive_lock(args.checkpoint_dir, "training"):
+        train(paths, args.scene, params)
 
 
 if __name__ == "__main__":

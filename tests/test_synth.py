@@ -379,9 +379,7 @@ def test_raw_layout_written(tmp_path: Path) -> None:
     calib = yaml.safe_load((out / layout.RAW_CALIB).read_text())
     K = np.array(calib[layout.RAW_CALIB_KEY])
     assert K.shape == (3, 3) and K[0, 2] == pytest.approx(15.5)
-    names = sorted(
-        p.name for p in out.iterdir() if p.name not in ("calibration", OUTPUT_MARKER)
-    )
+    names = sorted(p.name for p in out.iterdir() if p.name not in ("calibration", OUTPUT_MARKER))
     assert names == sorted(default_sequence_names(2))
     assert "indoor_val2" in names and "outdoor_val2" in names
     for name in names:

@@ -20,6 +20,7 @@ Example:
 from __future__ import annotations
 
 import random
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -123,6 +124,7 @@ def save_checkpoint(
     if clash:
         raise ValueError(f"save_checkpoint: extra entries {clash} clash with the format's keys")
     state.update(extra or {})
+    state = _canonical(state)
     path = Path(path)
     # Through a file object: torch.save(state, <path>) names the zip archive's root folder after
     # the (random) temporary file name, so identical checkpoints would differ in bytes and DVC
@@ -130,6 +132,58 @@ def save_checkpoint(
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         torch.save(state, f)
     return path
+
+
+def _canonical(obj: Any) -> Any:
+    """A copy of ``obj`` whose pickle depends on its values only: fresh containers and interned
+    strings. Pickle writes a repeated object as a back-reference, so whether two equal strings
+    were one object (fresh run) or two (strings read back from ``last.pt`` on resume) changed
+    the bytes, and DVC recorded another hash for an identical checkpoint."""
+    if isinstance(obj, str):
+        return sys.intern(str(obj))
+    if isinstance(obj, dict):
+        return {_canonical(k): _canonical(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_canonical(v) for v in obj]
+    if isinstance(obj, tuple):
+        return tuple(_canonical(v) for v in obj)
+    return obj
+
+
+def _check_structure(state: dict[str, Any], path: Path) -> None:
+    """Type-check the entries a loader relies on, and refuse non-finite weights."""
+    model = state["model"]
+    if not isinstance(model, dict) or not all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in model.items()
+    ):
+        raise CheckpointError(
+            f"{path}: malformed checkpoint: 'model' must map parameter names to tensors, got "
+            f"{type(model).__name__}"
+        )
+    for key in ("epoch", "global_step"):
+        if not isinstance(state[key], int) or isinstance(state[key], bool) or state[key] < 0:
+            raise CheckpointError(
+                f"{path}: malformed checkpoint: '{key}' must be an integer >= 0, got "
+                f"{config.short_repr(state[key])}"
+            )
+    if not isinstance(state["params"], dict):
+        raise CheckpointError(
+            f"{path}: malformed checkpoint: 'params' must be a mapping, got "
+            f"{type(state['params']).__name__}"
+        )
+    for key, kinds in (("optimizer", (dict, type(None))), ("metrics", dict), ("best", dict)):
+        if key in state and not isinstance(state[key], kinds):
+            raise CheckpointError(
+                f"{path}: malformed checkpoint: '{key}' has type {type(state[key]).__name__}"
+            )
+    bad = [
+        k for k, v in model.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())
+    ]
+    if bad:
+        raise CheckpointError(
+            f"{path}: {len(bad)} weight tensors hold NaN or inf (e.g. {bad[0]}); the training "
+            "that wrote this checkpoint diverged"
+        )
 
 
 def _to_cpu(obj: Any) -> Any:
@@ -157,11 +211,13 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__
         raise CheckpointError(
-            f"{path}: not a thermodepth checkpoint (format {found!r}, expected {FORMAT!r})"
+            f"{path}: not a thermodepth checkpoint (format {config.short_repr(found)}, expected "
+            f"{FORMAT!r})"
         )
     missing = [k for k in _REQUIRED_KEYS if k not in state]
     if missing:
         raise CheckpointError(f"{path}: incomplete checkpoint (missing {', '.join(missing)})")
+    _check_structure(state, path)
     return state
 
 

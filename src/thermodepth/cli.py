@@ -5,7 +5,8 @@ raw 16-bit thermal frames and writes, per frame, ``<stem>.npy`` (float32 ``[H, W
 model's resolution) and ``<stem>.png`` (the mapped thermal input beside the magma-coloured depth).
 
 Failures a user can cause (missing/foreign checkpoint, 8-bit frames, empty folder, unreadable
-video) end with one ``error: ...`` line on stderr and exit code 1.
+video, an output that overlaps the input, a full disk) end with one ``error: ...`` line on
+stderr and exit code 1, with ``DIR`` as it was.
 """
 
 from __future__ import annotations
@@ -20,13 +21,14 @@ from pathlib import Path
 import numpy as np
 
 VIDEO_SUFFIXES = (".mkv", ".avi", ".mp4", ".mov", ".webm")
+INFER_WRITER = "infer"  # the marker atomic_dir leaves in --output (thermodepth.fileio)
 
 INFER_DESCRIPTION = """\
 Predict depth from raw thermal frames with a trained thermodepth checkpoint.
 
 INPUT is one of:
   * a folder of one-channel 16-bit PNGs (raw counts, e.g. ViViD's Thermal/ folder),
-    processed in sorted file-name order;
+    processed in natural file-name order (2.png before 10.png);
   * a .npy stack of raw frames, uint16 [N, H, W] (or one [H, W] frame);
   * a video with 16-bit gray frames (e.g. FFV1 gray16le in .mkv/.avi).
 The network needs the raw counts: 8-bit (normalized or colour-mapped) frames are refused.
@@ -36,6 +38,9 @@ frame DIR receives <stem>.npy, the float32 [H, W] depth at that resolution, and 
 the mapped thermal input (the checkpoint's mapping) beside the depth in magma (near = bright).
 Depth from a monocular network has an arbitrary global scale (the training scale); multiply
 by a known scale factor for metres. Stems are the PNG names, or 000001, 000002, ... otherwise.
+
+DIR is written atomically and replaced whole: it must be new, empty, or an earlier output of
+this command, and it may not be or lie inside INPUT.
 """
 
 
@@ -112,7 +117,7 @@ def open_source(path: str | Path) -> FrameSource:
     Raises:
         ValueError: missing path, empty folder, unsupported file, 8-bit or multi-channel frames.
     """
-    from thermodepth.data.files import read_thermal_png
+    from thermodepth.data.files import png_size, read_thermal_png
     from thermodepth.data.layout import sorted_frames
 
     path = Path(path)
@@ -120,6 +125,8 @@ def open_source(path: str | Path) -> FrameSource:
         items = tuple(sorted_frames(path, ".png"))
         if not items:
             raise ValueError(f"{path}: no .png frames in this folder")
+        for item in items:  # headers only: a decompression bomb anywhere fails before any work
+            png_size(item)
         read_thermal_png(items[0])  # fail now on an 8-bit or corrupt first frame
         return FrameSource(path, "folder", len(items), _items=items)
     if not path.exists():
@@ -162,41 +169,55 @@ def run_infer(
     batch_size: int,
     scene: str,
 ) -> int:
-    """Predict and write every frame of ``source``; returns the number of frames written."""
+    """Predict and write every frame of ``source``; returns the number of frames written.
+
+    ``output`` is written atomically (:func:`thermodepth.fileio.atomic_dir`): a bad frame in the
+    middle, a full disk or a kill leaves it as it was. It must not overlap an input, and an
+    existing ``output`` is replaced only if it is empty or an earlier ``infer`` output.
+    """
     from tqdm import tqdm
 
     from thermodepth.checkpoint import load_model
     from thermodepth.data.preprocess import resize_thermal
-    from thermodepth.fileio import atomic_path
+    from thermodepth.fileio import atomic_dir, check_disjoint, check_replaceable
     from thermodepth.mapping import apply_method
     from thermodepth.predict import predict_depth, resolve_device
     from thermodepth.viz import save_side_by_side
 
+    check_disjoint([output], [checkpoint, source.path])
+    check_replaceable(output, INFER_WRITER)
     model, params = load_model(checkpoint, resolve_device(device_name))
     height, width, m = params.train.height, params.train.width, params.mapping
-    output.mkdir(parents=True, exist_ok=True)
 
-    def flush(batch: list[tuple[str, np.ndarray]]) -> None:
+    def flush(batch: list[tuple[str, np.ndarray]], out: Path) -> None:
         raws = np.stack([resize_thermal(raw, height, width) for _, raw in batch])
         depths = predict_depth(model, raws, params, batch_size=len(batch))
         for (stem, _), raw, depth in zip(batch, raws, depths, strict=True):
-            with atomic_path(output / f"{stem}.npy") as tmp, tmp.open("wb") as fh:
+            if not np.isfinite(depth).all():
+                raise ValueError(
+                    f"{checkpoint}: the network gave non-finite depth for frame {stem} "
+                    f"({int((~np.isfinite(depth)).sum())} pixels); nothing written"
+                )
+            with (out / f"{stem}.npy").open("wb") as fh:
                 np.save(fh, depth.astype(np.float32))  # via a handle: np.save adds no suffix
             mapped = apply_method(raw[None], m.method, m.n_bins, m.clip_limit[scene], m.tile_grid)
-            save_side_by_side(mapped[0], depth, output / f"{stem}.png")
+            save_side_by_side(mapped[0], depth, out / f"{stem}.png")
 
     written = 0
     batch: list[tuple[str, np.ndarray]] = []
-    with tqdm(total=source.count, desc="infer", unit="frame") as bar:
+    with (
+        atomic_dir(output, INFER_WRITER) as tmp,
+        tqdm(total=source.count, desc="infer", unit="frame") as bar,
+    ):
         for stem, raw in source.frames():
             batch.append((stem, raw))
             if len(batch) == batch_size:
-                flush(batch)
+                flush(batch, tmp)
                 written += len(batch)
                 bar.update(len(batch))
                 batch = []
         if batch:
-            flush(batch)
+            flush(batch, tmp)
             written += len(batch)
             bar.update(len(batch))
     return written

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import fcntl
 import json
 import os
 import re
@@ -226,6 +227,30 @@ def atomic_dir(path: str | Path, writer: str) -> Iterator[Path]:
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def exclusive_lock(directory: str | Path, what: str) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``directory`` (created if missing) for the block; a second
+    holder — another process writing the same folder — is refused with one ``ValueError`` line.
+
+    The lock is on the directory itself (no lock file inside a DVC output) and is released by
+    the kernel when the process ends, so a ``kill -9`` leaves no stale lock.
+    """
+    directory = Path(directory)
+    _ensure_parent(directory)
+    directory.mkdir(exist_ok=True)
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(
+                f"{directory}: another {what} is running in this folder; wait for it or stop it"
+            ) from None
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
 
 
 def write_json(path: str | Path, obj: Any) -> None:

@@ -227,8 +227,19 @@ def _clahe(clip_limit: float, tile_grid: int) -> cv2.CLAHE:
 
 def _enhance_uint8(images: np.ndarray, clip_limit: float, tile_grid: int) -> np.ndarray:
     """CLAHE per frame of uint8 ``[K, H, W]`` → uint8 ``[K, H, W]`` (a new array)."""
+    _check_tiles(images.shape[-2:], tile_grid)
     clahe = _clahe(clip_limit, tile_grid)
     return np.stack([clahe.apply(np.ascontiguousarray(im)) for im in images])
+
+
+def _check_tiles(shape: tuple[int, ...], tile_grid: int) -> None:
+    # Every CLAHE tile must hold at least one pixel row and column; past that OpenCV pads the
+    # image up to the grid and a grid of 1000 on 256x320 runs for minutes (issue 12).
+    if tile_grid > min(shape):
+        raise ValueError(
+            f"tile_grid {tile_grid} is larger than the {shape[0]}x{shape[1]} frame: CLAHE tiles "
+            "must hold pixels (mapping.tile_grid)"
+        )
 
 
 def enhance_local(image: np.ndarray, clip_limit: float, tile_grid: int = 8) -> np.ndarray:
@@ -243,6 +254,7 @@ def enhance_local(image: np.ndarray, clip_limit: float, tile_grid: int = 8) -> n
         float32 ``[H, W]`` in [0, 1] (multiples of 1/255).
     """
     image = _check_unit_image(image, "enhance_local")
+    _check_tiles(image.shape, tile_grid)
     out = _clahe(clip_limit, tile_grid).apply(to_uint8(image))
     return out.astype(np.float32) / np.float32(255.0)
 

@@ -22,6 +22,7 @@ import json
 import logging
 import os
 import re
+import sqlite3
 import subprocess
 import time
 import warnings
@@ -160,17 +161,50 @@ def _param_value(value: Any) -> str:
     return str(value)
 
 
+# Loggers that print whole SQL statements, migrations and tracebacks when a store fails.
+_NOISY_LOGGERS = ("mlflow", "alembic", "sqlalchemy")
+
+
 @contextlib.contextmanager
 def _quiet_mlflow() -> Iterator[None]:
-    """Silence MLflow's own logging during a store call: on failure it logs whole SQL statements
-    and tracebacks at ERROR; the one-line TrackingWarning says what matters."""
-    logger = logging.getLogger("mlflow")
-    old = logger.level
-    logger.setLevel(logging.CRITICAL)
+    """Silence MLflow's (and its SQLAlchemy/alembic) logging during a store call: on failure they
+    log whole SQL statements and tracebacks; the one-line TrackingWarning says what matters."""
+    loggers = [logging.getLogger(name) for name in _NOISY_LOGGERS]
+    old = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL)
     try:
         yield
     finally:
-        logger.setLevel(old)
+        for lg, level in zip(loggers, old, strict=True):
+            lg.setLevel(level)
+
+
+def sqlite_problem(uri: str) -> BaseException | None:
+    """Why an existing local sqlite store must not be used, or None (also None for other URIs).
+
+    Checked before MLflow touches the file: a read-only database (MLflow would print pages of
+    SQL and tracebacks) and a corrupt one (``PRAGMA quick_check``; MLflow would keep writing
+    into a database that SQLite reports malformed).
+    """
+    prefix = "sqlite:///"
+    if not uri.startswith(prefix) or uri.startswith(prefix + "file:"):
+        return None
+    db = Path(uri[len(prefix) :].split("?", 1)[0])
+    if not db.is_file():
+        return None
+    if not os.access(db, os.R_OK | os.W_OK) or not os.access(db.parent, os.W_OK | os.X_OK):
+        return PermissionError(f"{db}: read-only (sqlite needs to write it and its folder)")
+
+    try:
+        with contextlib.closing(sqlite3.connect(f"{db.as_uri()}?mode=ro", uri=True)) as con:
+            rows = con.execute("PRAGMA quick_check(1)").fetchall()
+    except sqlite3.DatabaseError as err:
+        return sqlite3.DatabaseError(f"{db}: corrupt database ({err})")
+    if rows != [("ok",)]:
+        first = str(rows[0][0]) if rows else "no answer"
+        return sqlite3.DatabaseError(f"{db}: corrupt database (PRAGMA quick_check: {first[:120]})")
+    return None
 
 
 def _one_line(err: BaseException) -> str:
@@ -300,6 +334,10 @@ class Run:
 def _open(experiment: str, run_name: str, root: Path, tags: Mapping[str, Any]) -> Run:
     uri = default_tracking_uri(root)
     run = Run(None, None, uri)
+    problem = sqlite_problem(uri)
+    if problem is not None:
+        run.disable("start_run", problem)
+        return run
     for key, value in _MLFLOW_ENV_DEFAULTS.items():
         os.environ.setdefault(key, value)  # must precede `import mlflow`
     try:
