@@ -30,7 +30,8 @@ stages:
       - data/raw/synthetic
 
   extract:
-    cmd: python pipeline/extract.py ${extract.raw_root} data/processed
+    # single quotes: raw_root is a path, never shell syntax (params.py refuses a ' inside it)
+    cmd: python pipeline/extract.py '${extract.raw_root}' data/processed
     deps:
       - pipeline/extract.py
       - src/thermodepth/data
