@@ -75,14 +75,27 @@ def check_disjoint(outputs: Iterable[str | Path], inputs: Iterable[str | Path | 
             )
 
 
-def _ensure_parent(path: Path) -> None:
-    """Create ``path.parent`` or fail with one line when a file stands in the way."""
+def _ensure_parent(path: Path) -> list[Path]:
+    """Create ``path.parent`` or fail with one line when a file stands in the way; returns the
+    folders it created (outermost last), so that a failed write can remove them again."""
+    created: list[Path] = []
     for anc in (path.parent, *path.parent.parents):
         if anc.exists():
             if not anc.is_dir():
                 raise ValueError(f"{anc}: is a file, not a directory (cannot create {path})")
             break
+        created.append(anc)
     path.parent.mkdir(parents=True, exist_ok=True)
+    return created
+
+
+def _remove_created(created: list[Path]) -> None:
+    """Undo :func:`_ensure_parent` after a failure (only folders that are still empty)."""
+    for d in created:
+        try:
+            d.rmdir()
+        except OSError:
+            return
 
 
 def _short_write(err: OSError, path: Path) -> OSError:
@@ -168,26 +181,31 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         ...     np.save(tmp, array)
     """
     path = Path(path)
-    _ensure_parent(path)
     if path.is_dir():
         raise ValueError(f"{path}: is a directory, expected a file path")
+    created = _ensure_parent(path)
+    done = False
     try:
         fd, name = tempfile.mkstemp(
             prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent
         )
+        os.close(fd)
     except OSError as err:
+        _remove_created(created)
         raise _short_write(err, path) from None
-    os.close(fd)
     tmp = Path(name)
     try:
         os.chmod(tmp, _default_mode(directory=False))
         try:
             yield tmp
             os.replace(tmp, path)
+            done = True
         except OSError as err:
             raise _short_write(err, path) from None
     finally:
         tmp.unlink(missing_ok=True)
+        if not done:
+            _remove_created(created)
 
 
 @contextlib.contextmanager
@@ -201,13 +219,15 @@ def atomic_dir(path: str | Path, writer: str) -> Iterator[Path]:
     """
     path = Path(path)
     check_replaceable(path, writer)
-    _ensure_parent(path)
+    created = _ensure_parent(path)
     _clean_stale_siblings(path)
+    done = False
     try:
         tmp = Path(
             tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
         )
     except OSError as err:
+        _remove_created(created)
         raise _short_write(err, path) from None
     try:
         os.chmod(tmp, _default_mode(directory=True))
@@ -222,11 +242,14 @@ def atomic_dir(path: str | Path, writer: str) -> Iterator[Path]:
                 shutil.rmtree(old, ignore_errors=True)
             else:
                 os.replace(tmp, path)
+            done = True
         except OSError as err:
             raise _short_write(err, path) from None
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+        if not done:
+            _remove_created(created)
 
 
 @contextlib.contextmanager
