@@ -4,6 +4,7 @@ process the way its shell entry point would, hash folder trees, and fabricate ho
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import io
 import os
@@ -13,6 +14,8 @@ import sys
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
+
+from thermodepth.params import Params, load_params
 
 ROOT = Path(__file__).resolve().parents[1]
 PIPELINE = ROOT / "pipeline"
@@ -63,6 +66,37 @@ def run_infer(*args: str | Path) -> Outcome:
     except BaseException as exc:
         code, escaped = -1, exc
     return Outcome(code, err.getvalue(), escaped)
+
+
+def model_params(height: int = 48, width: int = 64) -> Params:
+    """The project's params with a ``height`` × ``width`` model and no ImageNet file."""
+    params = load_params(ROOT / "params.yaml")
+    return dataclasses.replace(
+        params,
+        train=dataclasses.replace(params.train, height=height, width=width),
+        model=dataclasses.replace(params.model, pretrained_weights=None),
+    )
+
+
+def save_test_checkpoint(path: Path, params: Params, seed: int = 0, **extra: object) -> Path:
+    """A checkpoint of a freshly initialized network (``seed``) with ``params`` stored."""
+    import torch
+
+    from thermodepth.checkpoint import save_checkpoint
+    from thermodepth.models import DepthPoseNet
+
+    torch.manual_seed(seed)
+    return save_checkpoint(
+        path,
+        model=DepthPoseNet(params.model, load_pretrained=False),
+        optimizer=None,
+        epoch=1,
+        global_step=1,
+        params=params,
+        metrics={},
+        best={},
+        extra=extra or None,
+    )
 
 
 def tree_hash(*roots: Path) -> dict[str, str]:

@@ -8,7 +8,6 @@ the issue's fixes. The generated corrupted-input sweep is ``test_hardening_fuzz.
 
 from __future__ import annotations
 
-import dataclasses
 import errno
 import logging
 import os
@@ -29,19 +28,20 @@ from conftest import SMALL_SEQUENCES, make_processed_vivid, make_raw_vivid
 from hardening_helpers import (
     ROOT,
     alias_bomb,
+    model_params,
     png_bomb,
     run_infer,
     run_script,
+    save_test_checkpoint,
     set_param,
     tree_hash,
 )
-from thermodepth.checkpoint import CheckpointError, load_checkpoint, load_model, save_checkpoint
+from thermodepth.checkpoint import CheckpointError, load_checkpoint, load_model
 from thermodepth.config import ParamsError, load_yaml_text, short_repr
 from thermodepth.data import layout
 from thermodepth.data.raw import load_raw_sequence
 from thermodepth.fileio import OUTPUT_MARKER, atomic_dir, atomic_path, exclusive_lock
-from thermodepth.models import DepthPoseNet
-from thermodepth.params import Params, load_params
+from thermodepth.params import load_params
 from thermodepth.stage import run_stage
 
 SEQ = "indoor_robust_global"
@@ -82,29 +82,10 @@ def _one_error(outcome, *must: str) -> str:
     return line
 
 
-def _model_params() -> Params:
-    params = load_params(ROOT / "params.yaml")
-    return dataclasses.replace(
-        params,
-        train=dataclasses.replace(params.train, height=H, width=W),
-        model=dataclasses.replace(params.model, pretrained_weights=None),
-    )
-
-
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    torch.manual_seed(0)
-    params = _model_params()
-    path = tmp_path_factory.mktemp("ckpt") / "best_depth.pt"
-    return save_checkpoint(
-        path,
-        model=DepthPoseNet(params.model, load_pretrained=False),
-        optimizer=None,
-        epoch=1,
-        global_step=1,
-        params=params,
-        metrics={},
-        best={},
+    return save_test_checkpoint(
+        tmp_path_factory.mktemp("ckpt") / "best_depth.pt", model_params(H, W)
     )
 
 
@@ -398,27 +379,37 @@ def test_silent_non_finite_network_output_is_refused(
     assert not out.exists()
 
 
-def _store(tmp_path: Path) -> Path:
+def _store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A project with a real mlflow.db holding one run."""
     from thermodepth import tracking
 
+    for var in ("MLFLOW_TRACKING_URI", "DVC_ROOT", "DVC_EXP_NAME", "THERMODEPTH_TRACKING"):
+        monkeypatch.delenv(var, raising=False)
     project = tmp_path / "proj"
     project.mkdir()
     (project / "dvc.yaml").write_text("stages: {}\n")
-    os.environ.pop("THERMODEPTH_TRACKING", None)
     with tracking.start_run("exp", "first", project_root=project) as run:
         run.log_metrics({"m": 1.0})
     return project
+
+
+def _second_run(project: Path) -> tuple[list[str], str | None]:
+    """Log into the store again: the TrackingWarning messages and the run id."""
+    from thermodepth import tracking
+
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        with tracking.start_run("exp", "second", project_root=project) as run:
+            run.log_metrics({"m": 2.0})
+    messages = [str(w.message) for w in record if issubclass(w.category, tracking.TrackingWarning)]
+    return messages, run.run_id
 
 
 @pytest.mark.silent
 def test_silent_corrupt_mlflow_db_is_detected(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
 ) -> None:
-    from thermodepth import tracking
-
-    for var in ("MLFLOW_TRACKING_URI", "DVC_ROOT", "DVC_EXP_NAME"):
-        monkeypatch.delenv(var, raising=False)
-    project = _store(tmp_path)
+    project = _store(tmp_path, monkeypatch)
     db = project / "mlflow.db"
     with sqlite3.connect(db) as con:  # grow it so that garbage lands in table pages
         con.execute("CREATE TABLE filler (x TEXT)")
@@ -429,13 +420,9 @@ def test_silent_corrupt_mlflow_db_is_detected(
     db.write_bytes(bytes(data))
     before = db.read_bytes()
     capfd.readouterr()
-    with warnings.catch_warnings(record=True) as record:
-        warnings.simplefilter("always")
-        with tracking.start_run("exp", "second", project_root=project) as run:
-            run.log_metrics({"m": 2.0})
-    messages = [str(w.message) for w in record if issubclass(w.category, tracking.TrackingWarning)]
+    messages, run_id = _second_run(project)
     assert len(messages) == 1 and "corrupt database" in messages[0], messages
-    assert run.run_id is None and db.read_bytes() == before
+    assert run_id is None and db.read_bytes() == before
     assert capfd.readouterr().err.count("\n") == 0
 
 
@@ -583,18 +570,8 @@ def test_traceback_disk_full_while_saving_keeps_last_pt(
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(torch, "save", full)
-    params = _model_params()
     with pytest.raises(OSError) as exc:
-        save_checkpoint(
-            last,
-            model=DepthPoseNet(params.model, load_pretrained=False),
-            optimizer=None,
-            epoch=2,
-            global_step=2,
-            params=params,
-            metrics={},
-            best={},
-        )
+        save_test_checkpoint(last, model_params(H, W))
     assert exc.value.errno == errno.ENOSPC and exc.value.filename == str(last)
     assert last.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["last.pt"]
@@ -727,29 +704,14 @@ def test_traceback_second_trainer_in_one_checkpoint_folder_is_refused(tmp_path: 
 def test_silent_checkpoint_bytes_depend_on_values_only(tmp_path: Path) -> None:
     """Equal contents give equal bytes whether or not equal strings were one object (a resumed
     run's strings come back from ``last.pt`` as separate objects)."""
-    params = _model_params()
-    torch.manual_seed(0)
-    model = DepthPoseNet(params.model, load_pretrained=False)
     word = "best_depth"
     copy = "".join(["best_", "depth"])
     assert copy == word and copy is not word
-    paths = []
-    for name, history in (("shared", [word, word]), ("copied", [word, copy])):
-        torch.manual_seed(1)
-        paths.append(
-            save_checkpoint(
-                tmp_path / f"{name}.pt",
-                model=model,
-                optimizer=None,
-                epoch=1,
-                global_step=1,
-                params=params,
-                metrics={},
-                best={},
-                extra={"history": history},
-            )
-        )
-    assert paths[0].read_bytes() == paths[1].read_bytes()
+    shared, copied = (
+        save_test_checkpoint(tmp_path / f"{name}.pt", model_params(H, W), history=history)
+        for name, history in (("shared", [word, word]), ("copied", [word, copy]))
+    )
+    assert shared.read_bytes() == copied.read_bytes()
 
 
 @pytest.mark.traceback
@@ -758,9 +720,7 @@ def test_traceback_read_only_mlflow_db_is_one_warning(
 ) -> None:
     from thermodepth import tracking
 
-    for var in ("MLFLOW_TRACKING_URI", "DVC_ROOT", "DVC_EXP_NAME"):
-        monkeypatch.delenv(var, raising=False)
-    project = _store(tmp_path)
+    project = _store(tmp_path, monkeypatch)
     db = project / "mlflow.db"
     before = db.read_bytes()
     real_access = os.access
@@ -769,12 +729,9 @@ def test_traceback_read_only_mlflow_db_is_one_warning(
         tracking.os, "access", lambda p, m: False if Path(p) == db else real_access(p, m)
     )
     capfd.readouterr()
-    with warnings.catch_warnings(record=True) as record:
-        warnings.simplefilter("always")
-        with tracking.start_run("exp", "second", project_root=project) as run:
-            run.log_metrics({"m": 2.0})
-    messages = [str(w.message) for w in record if issubclass(w.category, tracking.TrackingWarning)]
+    messages, run_id = _second_run(project)
     assert len(messages) == 1 and f"{db}: read-only" in messages[0], messages
+    assert run_id is None
     assert db.read_bytes() == before and capfd.readouterr().err == ""
 
 

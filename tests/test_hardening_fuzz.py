@@ -22,12 +22,20 @@ import pytest
 import torch
 
 from conftest import make_raw_vivid
-from hardening_helpers import ROOT, Outcome, alias_bomb, png_bomb, run_infer, run_script, set_param
+from hardening_helpers import (
+    ROOT,
+    Outcome,
+    alias_bomb,
+    model_params,
+    png_bomb,
+    run_infer,
+    run_script,
+    save_test_checkpoint,
+    set_param,
+)
 from hardening_helpers import tree_hash as hash_tree
-from thermodepth.checkpoint import save_checkpoint
 from thermodepth.data import layout
 from thermodepth.data.extract import extract
-from thermodepth.models import DepthPoseNet
 from thermodepth.params import load_params
 
 pytestmark = [pytest.mark.data_loss, pytest.mark.silent, pytest.mark.traceback]
@@ -96,22 +104,7 @@ def fx(tmp_path_factory: pytest.TempPathFactory) -> Fixtures:
     rng = np.random.default_rng(0)
     for i in range(6):
         cv2.imwrite(str(frames / f"{i + 1:06d}.png"), rng.integers(7000, 9000, (30, 40), np.uint16))
-    mparams = dataclasses.replace(
-        params,
-        train=dataclasses.replace(params.train, height=H, width=W),
-        model=dataclasses.replace(params.model, pretrained_weights=None),
-    )
-    torch.manual_seed(0)
-    good = save_checkpoint(
-        base / "good.pt",
-        model=DepthPoseNet(mparams.model, load_pretrained=False),
-        optimizer=None,
-        epoch=1,
-        global_step=1,
-        params=mparams,
-        metrics={},
-        best={},
-    )
+    good = save_test_checkpoint(base / "good.pt", model_params(H, W))
     state = torch.load(good, weights_only=True)
     ckpts = {"good": good}
     for kind, model in (
