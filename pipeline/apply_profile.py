@@ -11,7 +11,7 @@ from pathlib import Path
 
 import yaml
 
-from thermodepth.config import apply_overlay
+from thermodepth.config import apply_overlay, load_yaml_file
 from thermodepth.fileio import write_text
 from thermodepth.params import params_from_dict
 from thermodepth.stage import run_stage
@@ -23,8 +23,8 @@ def main() -> None:
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
     parser.add_argument("--out", type=Path, default=None, help="default: overwrite --params")
     args = parser.parse_args()
-    base = yaml.safe_load(args.params.read_text())
-    overlay = yaml.safe_load(args.profile.read_text()) or {}
+    base = load_yaml_file(args.params, "params file")
+    overlay = load_yaml_file(args.profile, "profile") or {}
     merged = apply_overlay(base, overlay)
     params_from_dict(merged, source=str(args.profile))  # validate before writing
     write_text(args.out or args.params, yaml.safe_dump(merged, sort_keys=False))
