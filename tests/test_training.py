@@ -432,6 +432,9 @@ def test_resume_after_stop_equals_uninterrupted(
     assert "resuming from" in capsys.readouterr().out
     _assert_same_run(reference[0].checkpoint_dir, paths.checkpoint_dir)
     assert result == reference[1]
+    for name in ("last", "best_depth", "best_pose"):  # the same bytes: DVC records one hash
+        ref = (reference[0].checkpoint_dir / f"{name}.pt").read_bytes()
+        assert (paths.checkpoint_dir / f"{name}.pt").read_bytes() == ref, name
 
 
 def test_resume_after_sigkill_equals_uninterrupted(
