@@ -558,16 +558,27 @@ def test_traceback_checkpoint_structure_is_type_checked(
 
 
 @pytest.mark.traceback
+@pytest.mark.parametrize("shape", ["oserror", "torch_runtime_error"])
 def test_traceback_disk_full_while_saving_keeps_last_pt(
-    tmp_path: Path, checkpoint: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, checkpoint: Path, monkeypatch: pytest.MonkeyPatch, shape: str
 ) -> None:
+    """A full disk while writing a checkpoint: OSError(ENOSPC) naming the file, the previous
+    ``last.pt`` intact. torch's zip writer (measured on a full tmpfs) raises ``RuntimeError:
+    [enforce fail at inline_container.cc:672] . unexpected pos`` while handling the OSError."""
     last = tmp_path / "last.pt"
     shutil.copy(checkpoint, last)
     before = last.read_bytes()
 
     def full(obj: object, f) -> None:
         f.write(b"PK\x03\x04 partial")
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        try:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        except OSError:
+            if shape == "oserror":
+                raise
+            raise RuntimeError(
+                "[enforce fail at inline_container.cc:672] . unexpected pos"
+            ) from None
 
     monkeypatch.setattr(torch, "save", full)
     with pytest.raises(OSError) as exc:

@@ -130,7 +130,15 @@ def save_checkpoint(
     # the (random) temporary file name, so identical checkpoints would differ in bytes and DVC
     # would record a new hash on every run; with a file object the root is always "archive".
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        torch.save(state, f)
+        try:
+            torch.save(state, f)
+        except RuntimeError as err:
+            # torch's zip writer turns a failed write (a full disk) into a RuntimeError
+            # ("unexpected pos ...") raised while handling the OSError: report the OSError.
+            cause = err.__context__
+            if isinstance(cause, OSError):
+                raise OSError(cause.errno, cause.strerror or str(cause), str(path)) from None
+            raise OSError(f"checkpoint write failed ({str(err).strip()[:200]})") from None
     return path
 
 
