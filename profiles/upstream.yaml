@@ -25,3 +25,4 @@ model:
   pose_net: concat_squeeze        # DispPoseResNet: both frames' deepest features concatenated, one 1024->256 squeeze
   encoder_bn_updates: upstream    # BN running statistics as after the 11 encoder passes of a step
   pose_scale: 0.01
+  pose_inputs: both_orders        # pose(tgt, ref) and pose(ref, tgt) predicted separately (compute_pose_with_inv)
