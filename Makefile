@@ -3,9 +3,19 @@
 # requirements.lock or pyproject.toml changed).
 SHELL := /bin/bash
 PYTHON ?= python3
-VENV := .venv
+VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# The interpreter the project supports (pyproject.toml: requires-python >=3.11,<3.12).
+PYTHON_VERSION := 3.11
+# Where pip finds torch's CPU build (requirements.lock pins torch==2.13.0+cpu: PyPI serves no
+# "+cpu" version, and its plain 2.13.0 Linux wheel pulls GBs of CUDA packages). Empty it
+# (`make TORCH_INDEX=`) where pip's own configuration already provides the wheel. Only the torch
+# install sees this index: every other pin comes from the default index (PyPI), so an unreachable
+# PyTorch host costs one lookup of one project (pip's 5 retries, ~9 s), not one per pin.
+TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
+TORCH_PIN := $(shell grep -m1 '^torch==' requirements.lock)
+PIP := $(BIN)/python -m pip install --quiet --disable-pip-version-check
 
 # dvc.yaml commands call `python`: make it the venv's.
 export PATH := $(CURDIR)/$(BIN):$(PATH)
@@ -19,10 +29,15 @@ export PYTHONDONTWRITEBYTECODE := 1
 venv: $(STAMP)
 
 $(STAMP): requirements.lock pyproject.toml
+	@# first, before anything is installed: the interpreter (of an existing venv, else $(PYTHON))
+	@py=$(BIN)/python; test -x "$$py" || py="$(PYTHON)"; \
+	command -v "$$py" >/dev/null || { echo "error: thermodepth needs Python $(PYTHON_VERSION); $$py not found (use make PYTHON=python$(PYTHON_VERSION))" >&2; exit 1; }; \
+	"$$py" -c 'import sys; v = "%d.%d" % sys.version_info[:2]; sys.exit(0 if v == "$(PYTHON_VERSION)" else f"error: thermodepth needs Python $(PYTHON_VERSION); {sys.executable} is {v} (use make PYTHON=python$(PYTHON_VERSION), or make clean-venv first)")'
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check pip==26.3
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.lock
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	$(PIP) pip==26.3
+	$(PIP) --no-deps $(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX)) '$(TORCH_PIN)'
+	$(PIP) -r requirements.lock
+	$(PIP) --no-deps --no-build-isolation -e .
 	@touch $@
 
 repro: $(STAMP)
