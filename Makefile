@@ -23,6 +23,10 @@ export MLFLOW_DISABLE_TELEMETRY := true
 export DVC_NO_ANALYTICS := 1
 export DO_NOT_TRACK := 1
 export PYTHONDONTWRITEBYTECODE := 1
+# Idle OpenMP threads sleep instead of spinning: spinning threads made PyTorch's default 2 threads
+# 5-7x slower than 1 thread on a shared 2-core machine (benchmarks/bench_threads.py). No effect on
+# results (training's thread count is train.threads in params.yaml).
+export OMP_WAIT_POLICY ?= PASSIVE
 
 .PHONY: venv repro test lint format bench docker-smoke clean-venv mlflow-ui
 

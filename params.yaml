@@ -92,6 +92,9 @@ train:                      # training loop (stage: train); paper setup: profile
   num_workers: 0            # DataLoader workers (0: in-process; fastest on 2 cores; results do not depend on it)
   num_val_images: 3         # validation frames in the per-epoch MLflow panel (raw, mapped, predicted, GT)
   pose_lr_scale: 1.0        # Adam lr of the pose-only parameters (pose decoder, separate pose encoder) = lr * this (upstream: 1, one group)
+  threads: 1                # intra-op CPU threads of training (torch.set_num_threads), fixed so that results are the same on any machine
+                            # (they change with the count); 1: no collapse when other processes share the cores (benchmarks/bench_threads.py;
+                            # upstream: PyTorch's default, one thread per core)
 
 eval:                       # depth and pose evaluation (stages: eval_depth, eval_pose)
   min_depth: 1.0e-3         # Eigen min depth

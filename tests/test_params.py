@@ -174,3 +174,9 @@ def test_per_scene_tables_need_exactly_the_scene_types(
     raw_params[section][key] = table
     with pytest.raises(ParamsError, match=rf"{section}: {key}.*{message}|{section}: {message}"):
         load_params(_write(tmp_path, raw_params))
+
+
+def test_train_threads_must_be_positive(tmp_path: Path, raw_params: dict) -> None:
+    raw_params["train"]["threads"] = 0
+    with pytest.raises(ParamsError, match=r"train: threads must be > 0"):
+        load_params(_write(tmp_path, raw_params))

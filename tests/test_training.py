@@ -505,3 +505,27 @@ def test_changed_params_start_fresh_and_keep_the_old(
     assert decision.state is not None and "resuming" in decision.message
     decision = decide_resume(ckdir, tiny_params, SCENE, "other data")
     assert decision.state is None and "data" in decision.message
+
+
+def test_train_fixes_the_intra_op_thread_count(
+    tmp_path: Path, data: tuple[Path, Path], tiny_params: Params, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """train.threads is applied before anything is computed (the weights depend on it)."""
+    from thermodepth.training import loop
+
+    seen: list[int] = []
+
+    def stop(name: str) -> torch.device:  # the first call after the thread setting
+        seen.append(torch.get_num_threads())
+        raise InterruptedError
+
+    monkeypatch.setattr(loop, "resolve_device", stop)
+    params = dataclasses.replace(
+        tiny_params, train=dataclasses.replace(tiny_params.train, threads=3)
+    )
+    try:
+        with pytest.raises(InterruptedError):
+            train(_paths(data, tmp_path), SCENE, params, project_root=tmp_path, progress=False)
+    finally:
+        torch.set_num_threads(1)
+    assert seen == [3]

@@ -224,9 +224,14 @@ class TrainParams:
     num_workers: int
     num_val_images: int
     pose_lr_scale: float
+    # Intra-op threads of the training process (torch.set_num_threads). Part of what determines
+    # the result: float reductions split over threads sum in another order, so one fixed count
+    # gives the same weights on any machine (upstream: PyTorch's default, one per core).
+    threads: int
 
     def __post_init__(self) -> None:
         _positive(
+            threads=self.threads,
             height=self.height,
             width=self.width,
             batch_size=self.batch_size,

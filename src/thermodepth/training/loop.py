@@ -296,6 +296,8 @@ def train(
         The metrics written to ``paths.metrics_path`` (empty when stopped early).
     """
     tp = params.train
+    # A fixed intra-op thread count: the weights depend on it (train.threads, params.yaml).
+    torch.set_num_threads(tp.threads)
     device = resolve_device(tp.device)  # the one device rule (train, eval, infer)
     root = Path(project_root) if project_root is not None else tracking.find_project_root()
     cache, train_seqs, val_seqs = _open_inputs(paths, scene, params)
