@@ -24,8 +24,17 @@ stages:
       - src/thermodepth/fileio.py
       - src/thermodepth/parallel.py
       - src/thermodepth/stage.py
-    params:
-      - synth
+    params:                   # every synth key that changes the data (not workers)
+      - synth.seed
+      - synth.layout
+      - synth.height
+      - synth.width
+      - synth.frames_per_sequence
+      - synth.fps
+      - synth.num_val_sequences
+      - synth.netd
+      - synth.blur_sigma
+      - synth.depth_range
     outs:
       - data/raw/synthetic
 
@@ -104,16 +113,33 @@ stages:
         - data/processed
         - data/mapped/${item}
       params:                 # the mapping params reach training through the cache dep
-        - model
+        - model               # every model and loss key changes the weights
         - loss
-        - train
+        - train.mode          # the train keys that change the weights (not device, num_workers,
+        - train.seed          # num_val_images: the MLflow panel; keep_previous: old checkpoints)
+        - train.height
+        - train.width
+        - train.batch_size
+        - train.epochs
+        - train.epoch_size
+        - train.lr
+        - train.betas
+        - train.weight_decay
+        - train.flip
+        - train.max_scale_crop
+        - train.loss_image_order
+        - train.pose_lr_scale
+        - train.threads
         - eval.min_depth      # validation depth caps (best_depth selection); no other eval key
         - eval.max_depth.${item}
       outs:
         - checkpoints/${item}:
             persist: true     # kept across runs so a killed run resumes from last.pt
-      metrics:
+        # the full record (labels, every metric, baselines): the summary stage reads it
         - metrics/train_${item}.json:
+            cache: false
+        # per-epoch curves as data (written beside --metrics); top-level plots: below
+        - metrics/train_${item}.tsv:
             cache: false
       plots:
         - docs/figures/train_${item}.png:
@@ -150,10 +176,10 @@ stages:
         - eval.num_figure_frames
         - eval.batch_size
         - eval.device
-      metrics:
+      outs:
+        # the full record (labels, sequence lists, every metric): report and summary read it
         - metrics/depth_${item}.json:
             cache: false
-      outs:
         - docs/figures/depth_${item}.png:
             cache: false
 
@@ -186,7 +212,8 @@ stages:
         - eval.pose_snippet
         - eval.batch_size
         - eval.device
-      metrics:
+      outs:
+        # the full record (labels, trajectories, every metric): report and summary read it
         - metrics/pose_${item}.json:
             cache: false
       plots:
@@ -218,3 +245,58 @@ stages:
     outs:
       - docs/results.md:
           cache: false
+
+  summary:
+    cmd: python pipeline/summarize.py metrics metrics/summary.json metrics/timing.json
+    deps:                     # evaluation.py names the methods; it imports the rest
+      - pipeline/summarize.py
+      - src/thermodepth/summary.py
+      - src/thermodepth/evaluation.py
+      - src/thermodepth/predict.py
+      - src/thermodepth/metrics.py
+      - src/thermodepth/checkpoint.py
+      - src/thermodepth/models.py
+      - src/thermodepth/geometry.py
+      - src/thermodepth/mapping.py
+      - src/thermodepth/tracking.py
+      - src/thermodepth/viz.py
+      - src/thermodepth/data
+      - src/thermodepth/params.py
+      - src/thermodepth/config.py
+      - src/thermodepth/fileio.py
+      - src/thermodepth/stage.py
+      - metrics/depth_indoor.json
+      - metrics/depth_outdoor.json
+      - metrics/pose_indoor.json
+      - metrics/pose_outdoor.json
+      - metrics/train_indoor.json
+      - metrics/train_outdoor.json
+      - metrics/train_indoor.tsv
+      - metrics/train_outdoor.tsv
+    metrics:                  # what `dvc exp show` / `dvc metrics diff` compare: flat numbers
+      - metrics/summary.json:
+          cache: false
+      - metrics/timing.json:  # training wall time: machine-dependent, kept apart from results
+          cache: false
+
+# Training curves as data: `dvc plots diff` overlays experiments (x: epoch). The PNGs stay as
+# the stages' own plots.
+plots:
+  - val_abs_rel:
+      x: epoch
+      y:
+        metrics/train_indoor.tsv: [abs_rel, layout_prior_abs_rel]
+        metrics/train_outdoor.tsv: [abs_rel, layout_prior_abs_rel]
+      title: validation AbsRel per epoch (model vs layout prior)
+  - val_pose:
+      x: epoch
+      y:
+        metrics/train_indoor.tsv: [ate, re, static_ate]
+        metrics/train_outdoor.tsv: [ate, re, static_ate]
+      title: validation ATE / RE per epoch (model vs static camera)
+  - train_loss:
+      x: epoch
+      y:
+        metrics/train_indoor.tsv: [loss]
+        metrics/train_outdoor.tsv: [loss]
+      title: mean training loss per epoch

@@ -95,6 +95,8 @@ train:                      # training loop (stage: train); paper setup: profile
   threads: 1                # intra-op CPU threads of training (torch.set_num_threads), fixed so that results are the same on any machine
                             # (they change with the count); 1: no collapse when other processes share the cores (benchmarks/bench_threads.py;
                             # upstream: PyTorch's default, one thread per core)
+  keep_previous: 2          # set-aside runs kept in checkpoints/<scene>.previous/<UTC>/ when a retrain starts (oldest deleted first;
+                            # each holds last/best_depth/best_pose, ~325 MB at 256x320); 0: keep none. Not a DVC param (results unchanged)
 
 eval:                       # depth and pose evaluation (stages: eval_depth, eval_pose)
   min_depth: 1.0e-3         # Eigen min depth

@@ -1,7 +1,8 @@
 """Train stage: depth and pose networks of one scene type from monocular thermal video.
 
 ``python pipeline/train.py <processed_root> <cache_dir> <checkpoint_dir> --scene indoor|outdoor
---metrics metrics/train_<scene>.json --figure docs/figures/train_<scene>.png``
+--metrics metrics/train_<scene>.json --figure docs/figures/train_<scene>.png
+[--curves metrics/train_<scene>.tsv]``
 
 Network inputs are the raw frames of the processed sequences, loss images the mapped groups of
 the mapping cache (map stage); hyperparameters are ``model``, ``loss`` and ``train`` of
@@ -26,11 +27,19 @@ def main() -> None:
     parser.add_argument("--scene", required=True, choices=SCENE_TYPES)
     parser.add_argument("--metrics", type=Path, required=True, help="metrics JSON to write")
     parser.add_argument("--figure", type=Path, required=True, help="training curves PNG")
+    parser.add_argument(
+        "--curves", type=Path, default=None, help="per-epoch curves TSV (default: --metrics .tsv)"
+    )
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
     args = parser.parse_args()
     params = load_params(args.params)
     paths = TrainPaths(
-        args.processed_root, args.cache_dir, args.checkpoint_dir, args.metrics, args.figure
+        args.processed_root,
+        args.cache_dir,
+        args.checkpoint_dir,
+        args.metrics,
+        args.figure,
+        args.curves,
     )
     train(paths, args.scene, params)
 

@@ -135,3 +135,67 @@ def test_params_keys_exist(name: str) -> None:
         for part in key.split("."):
             assert isinstance(value, dict) and part in value, f"{name}: params key {key} missing"
             value = value[part]
+
+
+# Keys that cannot change a stage's outputs: process counts, the device choice, the size of the
+# MLflow validation panel and how many set-aside checkpoint runs are kept. As params deps they
+# would rerun minutes of work for nothing.
+RESULT_INVARIANT = {
+    "synth.workers",
+    "extract.workers",
+    "mapping.workers",
+    "train.num_workers",
+    "train.device",
+    "train.num_val_images",
+    "train.keep_previous",
+}
+# The params.yaml sections whose every other key changes the stage's outputs (per-scene tables:
+# only the stage's own scene type).
+RESULT_SECTIONS = {
+    "synthesize": ("synth",),
+    "extract": ("extract",),
+    "map@indoor": ("mapping",),
+    "map@outdoor": ("mapping",),
+    "train@indoor": ("model", "loss", "train"),
+    "train@outdoor": ("model", "loss", "train"),
+}
+
+
+def _leaf_keys(section: str, value: object) -> list[str]:
+    if isinstance(value, dict):
+        return [k for key, v in value.items() for k in _leaf_keys(f"{section}.{key}", v)]
+    return [section]
+
+
+def _covered(key: str, deps: list[str]) -> bool:
+    return any(key == d or key.startswith(d + ".") for d in deps)
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_params_deps_leave_out_result_invariant_keys(name: str) -> None:
+    deps = STAGES[name].get("params", [])
+    included = sorted(k for k in RESULT_INVARIANT if _covered(k, deps))
+    assert not included, f"{name}: result-invariant params are deps: {included}"
+
+
+@pytest.mark.parametrize("name", sorted(RESULT_SECTIONS))
+def test_params_deps_list_every_result_affecting_key(name: str) -> None:
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    scene = name.partition("@")[2]
+    other = {"indoor": "outdoor", "outdoor": "indoor"}.get(scene)
+    deps = STAGES[name].get("params", [])
+    missing = []
+    for section in RESULT_SECTIONS[name]:
+        for key in _leaf_keys(section, params[section]):
+            if key in RESULT_INVARIANT or (other and key.endswith(f".{other}")):
+                continue  # the other scene's entry of a per-scene table
+            if not _covered(key, deps):
+                missing.append(key)
+    assert not missing, f"{name}: result-affecting params are not deps: {missing}"
+
+
+def test_result_invariant_keys_exist() -> None:
+    """The list above names real keys (a renamed key would make the checks vacuous)."""
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    known = {k for s, v in params.items() for k in _leaf_keys(s, v)}
+    assert known >= RESULT_INVARIANT, sorted(RESULT_INVARIANT - known)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import shutil
 from pathlib import Path
 from typing import Literal
 
@@ -180,3 +181,33 @@ def test_train_threads_must_be_positive(tmp_path: Path, raw_params: dict) -> Non
     raw_params["train"]["threads"] = 0
     with pytest.raises(ParamsError, match=r"train: threads must be > 0"):
         load_params(_write(tmp_path, raw_params))
+
+
+@pytest.mark.parametrize("profile", sorted(p.name for p in (ROOT / "profiles").glob("*.yaml")))
+def test_profile_as_exp_run_args_gives_the_merged_params(tmp_path: Path, profile: str) -> None:
+    """`dvc exp run -S ...` from set_param_args, applied by DVC's own override code, yields the
+    same params.yaml content as apply_overlay (the profile as an experiment)."""
+    from dvc.utils.hydra import apply_overrides
+
+    from thermodepth.config import apply_overlay, set_param_args
+
+    base = yaml.safe_load((ROOT / "params.yaml").read_text())
+    overlay = yaml.safe_load((ROOT / "profiles" / profile).read_text())
+    target = tmp_path / "params.yaml"
+    shutil.copy(ROOT / "params.yaml", target)
+    args = set_param_args(overlay)
+    assert args[::2] == ["-S"] * (len(args) // 2)
+    apply_overrides(target, args[1::2])
+    assert yaml.safe_load(target.read_text()) == apply_overlay(base, overlay)
+
+
+def test_exp_run_args_quote_what_the_grammar_would_misread(tmp_path: Path) -> None:
+    from dvc.utils.hydra import apply_overrides
+
+    from thermodepth.config import set_param_args
+
+    values = {"a": "has space: and, comma", "b": "true", "c": None, "d": [1, 2.5], "e": "x/y.pth"}
+    target = tmp_path / "p.yaml"
+    target.write_text(yaml.safe_dump({"s": dict.fromkeys(values, 0)}))
+    apply_overrides(target, set_param_args({"s": values})[1::2])
+    assert yaml.safe_load(target.read_text()) == {"s": values}

@@ -74,6 +74,21 @@ def test_repro_produces_metrics_and_tables(project: Path) -> None:
     assert (project / "mlflow.db").is_file()
 
 
+def test_experiment_metrics_are_the_flat_summary(project: Path) -> None:
+    """`dvc metrics show` sees only the summary stage's flat numbers; curves are plot data."""
+    shown = json.loads(_dvc(project, "metrics", "show", "--json").stdout)
+    files = {f: d["data"] for rev in shown.values() for f, d in rev["data"].items()}
+    assert set(files) == {"metrics/summary.json", "metrics/timing.json"}
+    summary = files["metrics/summary.json"]
+    assert summary and all(type(v) is float for v in summary.values())
+    assert {"indoor_lit_abs_rel", "outdoor_night_prior_abs_rel"} <= set(summary)
+    assert files["metrics/timing.json"]["indoor_train_minutes"] > 0
+    header = (project / "metrics" / "train_indoor.tsv").read_text().splitlines()[0].split("\t")
+    assert header[0] == "epoch" and "abs_rel" in header and header[-1] == "seconds"
+    plots = json.loads(_dvc(project, "plots", "show", "--json").stdout)
+    assert {"val_abs_rel", "val_pose", "train_loss"} <= set(plots["data"])
+
+
 def test_second_repro_is_a_noop(project: Path) -> None:
     assert _changed_stages(project) == set()
     out = _dvc(project, "repro").stdout
@@ -100,6 +115,11 @@ def _edit(project: Path, dotted: str, value: object) -> object:
         ("mapping.n_bins", 20, {"map@indoor", "map@outdoor"}),
         ("eval.pose_snippet", 3, {"eval_pose@indoor", "eval_pose@outdoor"}),
         ("synth.seed", 123, {"synthesize"}),
+        # result-invariant keys rerun nothing (dvc.yaml lists the result-affecting keys only)
+        ("train.num_workers", 1, set()),
+        ("train.num_val_images", 2, set()),
+        ("train.keep_previous", 5, set()),
+        ("synth.workers", 1, set()),
     ],
 )
 def test_param_edit_changes_only_dependent_stages(

@@ -374,6 +374,48 @@ def test_reference_run_outputs(reference: tuple[TrainPaths, dict[str, Any], str]
     assert load_checkpoint(paths.checkpoint_dir / "best_depth.pt")["optimizer"] is None
 
 
+def test_curves_tsv_holds_every_epoch(reference: tuple[TrainPaths, dict[str, Any], str]) -> None:
+    """metrics/train_<scene>.tsv: one row per epoch, the epoch records' values, wall seconds."""
+    import csv
+
+    paths, result, _ = reference
+    assert paths.curves == paths.metrics_path.with_suffix(".tsv")
+    with paths.curves.open(newline="") as fh:
+        rows = list(csv.DictReader(fh, delimiter="\t"))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
+    state = load_checkpoint(paths.checkpoint_dir / "last.pt")
+    for row, record in zip(rows, state["history"]["epochs"], strict=True):
+        for key in ("abs_rel", "ate", "re", "loss", "layout_prior_abs_rel", "static_ate"):
+            assert float(row[key]) == record[key], key  # repr: exact round trip
+    last = rows[-1]
+    assert float(last["abs_rel"]) == result["final"]["abs_rel"]
+    seconds = [float(r["seconds"]) for r in rows]
+    assert all(s > 0 for s in seconds)
+    assert seconds == pytest.approx(state["history"]["epoch_seconds"], abs=1e-3)
+
+
+def test_set_aside_keeps_the_newest_runs(tmp_path: Path) -> None:
+    from thermodepth.training.resume import previous_dir, prune_previous, set_aside
+
+    ckdir = tmp_path / "checkpoints" / "indoor"
+    previous = previous_dir(ckdir)
+    for name in ("20261201T000000Z", "20261202T000000Z", "20261202T000000Z-2", "notes"):
+        (previous / name).mkdir(parents=True)
+    ckdir.mkdir()
+    (ckdir / "last.pt").write_bytes(b"x")
+    moved = set_aside(ckdir, keep=2)
+    assert moved is not None and (moved / "last.pt").read_bytes() == b"x"
+    assert sorted(p.name for p in previous.iterdir()) == sorted(
+        ["20261202T000000Z-2", moved.name, "notes"]  # the 2 newest runs; foreign folders stay
+    )
+    assert not list(ckdir.glob("*.pt"))
+    assert prune_previous(ckdir, 0) == [previous / "20261202T000000Z-2", moved]
+    assert [p.name for p in previous.iterdir()] == ["notes"]
+    (ckdir / "last.pt").write_bytes(b"y")
+    assert set_aside(ckdir, keep=0) is None  # keep 0: moved and deleted at once
+    assert [p.name for p in previous.iterdir()] == ["notes"]
+
+
 def test_mlflow_holds_the_run(reference: tuple[TrainPaths, dict[str, Any], str]) -> None:
     from mlflow.tracking import MlflowClient
 

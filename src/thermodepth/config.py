@@ -19,6 +19,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -166,3 +167,40 @@ def apply_overlay(base: Mapping[str, Any], overlay: Mapping[str, Any], prefix: s
         else:
             out[key] = value
     return out
+
+
+_PLAIN_STRING = re.compile(r"^[A-Za-z_][A-Za-z0-9_./-]*$")
+_YAML_WORDS = {"true", "false", "null", "yes", "no", "on", "off", "nan", "inf"}
+
+
+def _override_value(value: Any) -> str:
+    """``value`` in the override grammar of ``dvc exp run -S`` (Hydra's): YAML-like literals."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, list | tuple):
+        return "[" + ",".join(_override_value(v) for v in value) + "]"
+    if isinstance(value, str):
+        if _PLAIN_STRING.match(value) and value.lower() not in _YAML_WORDS:
+            return value
+        return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+    raise TypeError(f"no override syntax for {type(value).__name__} value {value!r}")
+
+
+def set_param_args(overlay: Mapping[str, Any]) -> list[str]:
+    """``dvc exp run`` arguments that apply a params overlay: ``["-S", "train.epochs=200", ...]``.
+
+    One ``-S dotted.key=value`` per leaf of ``overlay`` (nested sections become dotted keys; lists
+    stay values), so a profile runs as an experiment without rewriting params.yaml.
+
+    Example:
+        >>> set_param_args({"train": {"epochs": 200, "betas": [0.9, 0.999]}})
+        ['-S', 'train.epochs=200', '-S', 'train.betas=[0.9,0.999]']
+    """
+    args: list[str] = []
+    for key, value in flatten(overlay).items():
+        args += ["-S", f"{key}={_override_value(value)}"]
+    return args

@@ -228,6 +228,9 @@ class TrainParams:
     # the result: float reductions split over threads sum in another order, so one fixed count
     # gives the same weights on any machine (upstream: PyTorch's default, one per core).
     threads: int
+    # Set-aside runs kept in checkpoints/<scene>.previous/ (each a full last/best_* set, ~325 MB
+    # at the paper's size); the oldest beyond this are deleted when a new run sets one aside.
+    keep_previous: int
 
     def __post_init__(self) -> None:
         _positive(
@@ -253,6 +256,8 @@ class TrainParams:
                 f"weight_decay and max_scale_crop must be >= 0, got {self.weight_decay}, "
                 f"{self.max_scale_crop}"
             )
+        if self.keep_previous < 0:
+            raise ValueError(f"keep_previous must be >= 0, got {self.keep_previous}")
         if self.num_workers < 0 or self.num_val_images < 0:
             raise ValueError(
                 f"num_workers and num_val_images must be >= 0, got {self.num_workers}, "

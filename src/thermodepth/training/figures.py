@@ -3,6 +3,7 @@ per-epoch validation panel (raw input, mapped loss image, predicted depth, GT) l
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
+from thermodepth.fileio import write_text
 from thermodepth.training.validation import ValidationImage
 from thermodepth.viz import (
     colorize_depth,
@@ -96,3 +98,29 @@ def save_training_curves(
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def write_training_curves_tsv(
+    epochs: Sequence[Mapping[str, float]], seconds: Sequence[float], path: str | Path
+) -> Path:
+    """The per-epoch curves as data, for ``dvc plots`` (x: ``epoch``; dvc.yaml top-level plots).
+
+    One row per epoch: the columns of the epoch records (``epoch``, losses, validation metrics,
+    baselines; the first record's key order) and ``seconds``, the epoch's wall time (training
+    and validation; machine-dependent, unlike every other column).
+
+    Args:
+        epochs: the epoch records of the run (``TrainState.epochs``).
+        seconds: ``[len(epochs)]`` wall seconds per epoch (NaN where unknown).
+    """
+    if len(seconds) != len(epochs):
+        raise ValueError(f"curves: {len(seconds)} epoch times for {len(epochs)} epochs")
+    columns = list(epochs[0]) if epochs else ["epoch"]
+    lines = ["\t".join([*columns, "seconds"])]
+    for record, sec in zip(epochs, seconds, strict=True):
+        values = [
+            int(record[c]) if c == "epoch" else float(record.get(c, math.nan)) for c in columns
+        ]
+        lines.append("\t".join([*(repr(v) for v in values), f"{float(sec):.3f}"]))
+    write_text(path, "\n".join(lines) + "\n")
+    return Path(path)

@@ -38,7 +38,11 @@ from thermodepth.training.dataset import (
     make_loader,
     processed_sequences,
 )
-from thermodepth.training.figures import save_training_curves, save_validation_panel
+from thermodepth.training.figures import (
+    save_training_curves,
+    save_validation_panel,
+    write_training_curves_tsv,
+)
 from thermodepth.training.resume import code_fingerprint, decide_resume, fingerprint_files
 from thermodepth.training.validation import Validator
 
@@ -59,6 +63,12 @@ class TrainPaths:
     checkpoint_dir: Path
     metrics_path: Path
     figure_path: Path
+    # per-epoch curves as data (dvc plots); None: beside metrics_path, as ``.tsv``
+    curves_path: Path | None = None
+
+    @property
+    def curves(self) -> Path:
+        return self.curves_path or self.metrics_path.with_suffix(".tsv")
 
 
 @dataclass
@@ -82,6 +92,8 @@ class TrainState:
     epochs: list[dict[str, float]] = field(default_factory=list)
     step_loss: list[float] = field(default_factory=list)
     metrics: dict[str, float] = field(default_factory=dict)
+    # wall seconds per epoch (curves TSV only: machine-dependent, so never in the metrics)
+    epoch_seconds: list[float] = field(default_factory=list)
 
 
 def seed_everything(seed: int) -> None:
@@ -211,6 +223,9 @@ def _restore(
         epochs=[dict(e) for e in history.get("epochs", [])],
         step_loss=[float(x) for x in history.get("step_loss", torch.zeros(0)).tolist()],
         metrics=dict(state.get("metrics", {})),
+        # a last.pt written before epoch times were kept: unknown (NaN) for its epochs
+        epoch_seconds=[float(x) for x in history.get("epoch_seconds", [])]
+        + [math.nan] * (int(state["epoch"]) - len(history.get("epoch_seconds", []))),
     )
 
 
@@ -229,6 +244,7 @@ def _save_all(
         "history": {
             "epochs": st.epochs,
             "step_loss": torch.tensor(st.step_loss, dtype=torch.float64),
+            "epoch_seconds": list(st.epoch_seconds),
         },
     }
     common = {
@@ -372,6 +388,7 @@ def train(
             disable=not progress,
         )
         for epoch in epoch_bar:
+            epoch_started = time.monotonic()
             model.train()
             loader = make_loader(
                 dataset,
@@ -418,6 +435,7 @@ def train(
                 )
             record = _epoch_record(st.epoch, means, val, baselines)
             st.epochs.append(record)
+            st.epoch_seconds.append(time.monotonic() - epoch_started)
             _save_all(paths, model, optimizer, params, st, improved, fingerprints)
             run.log_metrics({f"val/{k}": float(val[k]) for k in _VAL_KEYS}, step=st.epoch)
             run.log_metrics({f"val/{k}": v for k, v in baselines.items()}, step=st.epoch)
@@ -444,11 +462,13 @@ def train(
             f"train {scene} ({tp.mode})",
             loss_label,
         )
+        write_training_curves_tsv(st.epochs, st.epoch_seconds, paths.curves)
         for name in ("best_depth", "best_pose"):
             path = checkpoint_path(paths.checkpoint_dir, name)
             if path.is_file():
                 run.log_artifact(path, "checkpoints")
         run.log_artifact(paths.metrics_path)
+        run.log_artifact(paths.curves)
         run.log_artifact(paths.figure_path)
         run.set_tags(
             {k: result[k] for k in result if k.startswith("beats_")}  # constant, layout, pose

@@ -4,9 +4,10 @@ DVC keeps ``checkpoints/<scene>`` across runs (``persist: true``), so after a cr
 ``kill -9`` the next ``dvc repro`` finds the last completed epoch there. Training continues from
 it only when the checkpoint belongs to *this* run: the same ``model``, ``loss``, ``train`` and
 ``mapping`` params and validation depth caps (:func:`resume_keys`), the same input data, and
-not yet finished. Anything else starts fresh; the old checkpoints are moved aside, never
-deleted, and the reason is printed. A change of the library code is reported, not enforced
-(a fixed comment should not throw away hours of training).
+not yet finished. Anything else starts fresh; the old checkpoints are moved aside (the newest
+``train.keep_previous`` set-aside runs are kept, older ones deleted), and the reason is printed.
+A change of the library code is reported, not enforced (a fixed comment should not throw away
+hours of training).
 
 Why this is enough for an exact resume: ``last.pt`` is written (atomically) at the end of every
 epoch and holds the weights, the optimizer state and the counters; every random draw of an epoch
@@ -18,6 +19,7 @@ before it.
 from __future__ import annotations
 
 import hashlib
+import re
 import shutil
 import time
 from collections.abc import Iterable
@@ -32,7 +34,7 @@ from thermodepth.params import Params
 
 # Keys that cannot change the trained weights or the checkpoint choice: DataLoader workers
 # (every sample has its own generator) and the process counts of other stages.
-_IRRELEVANT = ("train.num_workers", "mapping.workers")
+_IRRELEVANT = ("train.num_workers", "mapping.workers", "train.keep_previous")
 
 
 def resume_keys(params: dict[str, Any], scene: str) -> dict[str, Any]:
@@ -88,17 +90,19 @@ def _differences(stored: dict[str, Any], current: dict[str, Any], scene: str) ->
     ]
 
 
-def set_aside(checkpoint_dir: Path) -> Path | None:
+def set_aside(checkpoint_dir: Path, keep: int | None = None) -> Path | None:
     """Move the ``.pt`` files of ``checkpoint_dir`` to ``<checkpoint_dir>.previous/<UTC time>/``.
 
     Outside the DVC output on purpose: DVC would otherwise cache every set-aside copy.
-    Returns the new folder, or None when there was nothing to move.
+    ``keep`` (``train.keep_previous``): how many set-aside runs to keep, this one included; the
+    oldest others are deleted (:func:`prune_previous`). None keeps all.
+    Returns the new folder, or None when there was nothing to move (or ``keep`` is 0).
     """
     files = sorted(checkpoint_dir.glob("*.pt")) if checkpoint_dir.is_dir() else []
     if not files:
         return None
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    dest = checkpoint_dir.with_name(f"{checkpoint_dir.name}.previous") / stamp
+    dest = previous_dir(checkpoint_dir) / stamp
     n = 1
     while dest.exists():
         n += 1
@@ -106,7 +110,38 @@ def set_aside(checkpoint_dir: Path) -> Path | None:
     dest.mkdir(parents=True)
     for f in files:
         shutil.move(str(f), dest / f.name)
-    return dest
+    if keep is not None:
+        prune_previous(checkpoint_dir, keep)
+    return dest if dest.exists() else None
+
+
+def previous_dir(checkpoint_dir: Path) -> Path:
+    """``<checkpoint_dir>.previous``: where :func:`set_aside` keeps older runs."""
+    return checkpoint_dir.with_name(f"{checkpoint_dir.name}.previous")
+
+
+_STAMP = re.compile(r"^(\d{8}T\d{6}Z)(?:-(\d+))?$")
+
+
+def prune_previous(checkpoint_dir: Path, keep: int) -> list[Path]:
+    """Delete all but the ``keep`` newest set-aside runs of ``checkpoint_dir``; return them.
+
+    Only folders named as :func:`set_aside` names them (``<UTC stamp>[-n]``) are touched, oldest
+    first by (stamp, n); anything else in ``.previous`` is left alone.
+    """
+    if keep < 0:
+        raise ValueError(f"keep must be >= 0, got {keep}")
+    root = previous_dir(checkpoint_dir)
+    runs = []
+    for path in root.iterdir() if root.is_dir() else []:
+        match = _STAMP.match(path.name)
+        if match and path.is_dir():
+            runs.append(((match.group(1), int(match.group(2) or 1)), path))
+    runs.sort()
+    doomed = [path for _, path in runs[: max(len(runs) - keep, 0)]]
+    for path in doomed:
+        shutil.rmtree(path)
+    return doomed
 
 
 def decide_resume(
@@ -119,8 +154,8 @@ def decide_resume(
     """
     last = checkpoint_path(checkpoint_dir, "last")
     if not last.exists():
-        moved = set_aside(checkpoint_dir)  # best_*.pt of an older run without last.pt
-        note = f"; moved older checkpoints to {moved}" if moved else ""
+        # best_*.pt of an older run without last.pt
+        moved, note = _set_aside_note(checkpoint_dir, params.train.keep_previous)
         return ResumeDecision(None, f"starting a new run (no {last}){note}", moved)
     reason: str | None = None
     state: dict[str, Any] | None = None
@@ -151,7 +186,15 @@ def decide_resume(
             state,
             f"resuming from {last} (epoch {state['epoch']}/{params.train.epochs}){note}",
         )
-    moved = set_aside(checkpoint_dir)
-    return ResumeDecision(
-        None, f"starting a new run: {reason}; previous checkpoints moved to {moved}", moved
-    )
+    moved, note = _set_aside_note(checkpoint_dir, params.train.keep_previous)
+    return ResumeDecision(None, f"starting a new run: {reason}{note}", moved)
+
+
+def _set_aside_note(checkpoint_dir: Path, keep: int) -> tuple[Path | None, str]:
+    had = checkpoint_dir.is_dir() and any(checkpoint_dir.glob("*.pt"))
+    moved = set_aside(checkpoint_dir, keep)
+    if moved is not None:
+        return moved, f"; previous checkpoints moved to {moved} (keeping the newest {keep})"
+    if had:
+        return None, "; previous checkpoints deleted (train.keep_previous: 0)"
+    return None, ""
