@@ -104,6 +104,7 @@ stages:
         - src/thermodepth/mapping.py
         - src/thermodepth/parallel.py
         - src/thermodepth/tracking.py
+        - src/thermodepth/serving.py
         - src/thermodepth/viz.py
         - src/thermodepth/data
         - src/thermodepth/params.py
@@ -161,6 +162,7 @@ stages:
         - src/thermodepth/geometry.py
         - src/thermodepth/mapping.py
         - src/thermodepth/tracking.py
+        - src/thermodepth/serving.py
         - src/thermodepth/viz.py
         - src/thermodepth/data
         - src/thermodepth/params.py
@@ -199,6 +201,7 @@ stages:
         - src/thermodepth/geometry.py
         - src/thermodepth/mapping.py
         - src/thermodepth/tracking.py
+        - src/thermodepth/serving.py
         - src/thermodepth/viz.py
         - src/thermodepth/data
         - src/thermodepth/params.py
@@ -232,6 +235,7 @@ stages:
       - src/thermodepth/geometry.py
       - src/thermodepth/mapping.py
       - src/thermodepth/tracking.py
+      - src/thermodepth/serving.py
       - src/thermodepth/viz.py
       - src/thermodepth/data
       - src/thermodepth/params.py
@@ -259,6 +263,7 @@ stages:
       - src/thermodepth/geometry.py
       - src/thermodepth/mapping.py
       - src/thermodepth/tracking.py
+      - src/thermodepth/serving.py
       - src/thermodepth/viz.py
       - src/thermodepth/data
       - src/thermodepth/params.py

@@ -185,7 +185,9 @@ def test_read_only_store_warns_once(
     finally:
         project.chmod(0o755)
         db.chmod(0o644)
-    assert len(_tracking_warnings(record)) == 1
+    (message,) = _tracking_warnings(record)
+    # the cause, not SQLAlchemy's autoflush advice that heads the wrapping exception's text
+    assert "readonly database" in message and "autoflush" not in message, message
     assert run.run_id is None
     assert db.read_bytes() == before
     runs = _client(project).search_runs(

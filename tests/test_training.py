@@ -419,7 +419,7 @@ def test_set_aside_keeps_the_newest_runs(tmp_path: Path) -> None:
 def test_mlflow_holds_the_run(reference: tuple[TrainPaths, dict[str, Any], str]) -> None:
     from mlflow.tracking import MlflowClient
 
-    _, result, uri = reference
+    paths, result, uri = reference
     client = MlflowClient(tracking_uri=uri)
     exp = client.get_experiment_by_name(f"train_{SCENE}")
     assert exp is not None
@@ -443,6 +443,15 @@ def test_mlflow_holds_the_run(reference: tuple[TrainPaths, dict[str, Any], str])
     assert {"checkpoints", "val_images", "train.json", "train.png"} <= artifacts
     val_images = client.list_artifacts(run.info.run_id, "val_images")
     assert len(val_images) == 3
+    assert "train.tsv" in artifacts
+    run_id = run.info.run_id
+    # lineage: the checkpoints name their run; the best depth model is registered from it
+    for name in ("last", "best_depth"):
+        assert load_checkpoint(paths.checkpoint_dir / f"{name}.pt")["mlflow_run_id"] == run_id
+    version = MlflowClient(tracking_uri=uri, registry_uri=uri).get_model_version_by_alias(
+        f"thermodepth-{SCENE}", "best"
+    )
+    assert version.run_id == run_id
 
 
 def test_same_seed_same_weights(

@@ -144,10 +144,18 @@ def _log(
     out: dict[str, Any],
     metrics: dict[str, float],
     files: list[Path],
+    train_run_id: str | None,
 ) -> None:
-    """The one MLflow call site of the eval stages (best-effort, see thermodepth.tracking)."""
+    """The one MLflow call site of the eval stages (best-effort, see thermodepth.tracking).
+
+    ``train_run_id``: the training run that wrote the checkpoint (stored in it); the eval run is
+    tagged with it and nested under it (same experiment), so the UI shows which training
+    produced which test numbers.
+    """
     root = tracking.find_project_root()
     tags = {"stage": stage, "dvc.lock": tracking.dvc_lock_hash(root, f"{stage}@{scene}")}
+    if train_run_id:
+        tags.update({tracking.TAG_TRAIN_RUN: train_run_id, tracking.TAG_PARENT_RUN: train_run_id})
     with tracking.start_run(_experiment(scene), f"{stage}_{scene}", tags=tags) as run:
         run.log_params(
             {
@@ -161,11 +169,14 @@ def _log(
             run.log_artifact(path)
 
 
-def _load(checkpoint_dir: str | Path, name: str, device: torch.device) -> tuple[Any, Params, int]:
+def _load(
+    checkpoint_dir: str | Path, name: str, device: torch.device
+) -> tuple[Any, Params, int, str | None]:
+    """Model, its params, its epoch and the MLflow run id of its training (None: untracked)."""
     path = checkpoint_path(checkpoint_dir, name)
     model, params = load_model(path, device)
-    epoch = int(load_checkpoint(path)["epoch"])
-    return model, params, epoch
+    state = load_checkpoint(path)
+    return model, params, int(state["epoch"]), state.get("mlflow_run_id")
 
 
 def _group_sequences(root: Path, group: str) -> list[ProcessedSequence]:
@@ -268,7 +279,7 @@ def evaluate_depth(
     if not groups:
         raise ValueError(f"eval_depth: no Table I test groups for scene type {scene!r}")
     device = resolve_device(params.eval.device)
-    model, model_params, epoch = _load(checkpoint_dir, params.eval.checkpoint, device)
+    model, model_params, epoch, train_run = _load(checkpoint_dir, params.eval.checkpoint, device)
     train_seqs = load_split(root, "train", scene)
     prior = layout_prior(train_seqs, params.eval.min_depth, params.eval.max_depth[scene])
     out: dict[str, Any] = {
@@ -315,7 +326,7 @@ def evaluate_depth(
             for k, v in res[name].items()
         }
     )
-    _log(scene, "eval_depth", params, out, flat, files)
+    _log(scene, "eval_depth", params, out, flat, files, train_run)
     return out
 
 
@@ -395,7 +406,9 @@ def evaluate_pose(
         )
     snippet = params.eval.pose_snippet
     device = resolve_device(params.eval.device)
-    model, model_params, epoch = _load(checkpoint_dir, params.eval.pose_checkpoint, device)
+    model, model_params, epoch, train_run = _load(
+        checkpoint_dir, params.eval.pose_checkpoint, device
+    )
     train_seqs = load_split(root, "train", scene)
     steps = pose_baseline_steps([s.poses for s in train_seqs])
     velocity = steps["constant_velocity"]
@@ -434,7 +447,7 @@ def evaluate_pose(
         for k, v in flatten(res).items()
         if k != "label"
     }
-    _log(scene, "eval_pose", params, out, flat, [Path(metrics_path), figure])
+    _log(scene, "eval_pose", params, out, flat, [Path(metrics_path), figure], train_run)
     return out
 
 

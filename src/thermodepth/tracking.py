@@ -1,4 +1,5 @@
-"""MLflow tracking: the only module that imports mlflow.
+"""MLflow tracking: the only module that imports mlflow (with :mod:`thermodepth.serving`, the
+pyfunc model it logs).
 
 Stages log through :func:`start_run`; tracking is best-effort: if the store cannot be used (bad
 URI, read-only database, unreachable server) the run warns once with a :class:`TrackingWarning`
@@ -29,6 +30,7 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from thermodepth.config import flatten
@@ -45,12 +47,19 @@ ENV_DVC_EXP_NAME = "DVC_EXP_NAME"
 DB_NAME = "mlflow.db"
 ARTIFACTS_DIR = "mlartifacts"
 
-# MLflow 3.18 limits (mlflow/utils/validation.py): values longer than this are rejected, and
-# log_batch takes at most 100 params/tags and 1000 metrics per call.
+# MLflow 3.18 limits (mlflow/utils/validation.py): values longer than this are rejected.
+# (MlflowClient.log_batch splits long lists into the store's per-call limits itself.)
 MAX_PARAM_VALUE_LENGTH = 6000
 MAX_TAG_VALUE_LENGTH = 8000
-PARAMS_PER_BATCH = 100
-METRICS_PER_BATCH = 1000
+
+# Registered model of a scene's best depth network, and the alias of its newest version.
+MODEL_NAME = "thermodepth-{scene}"
+MODEL_ALIAS = "best"
+MODEL_ARTIFACT = "depth_model"
+# Tags linking an eval run to the training run of its checkpoint (eval runs sit in the training
+# run's experiment, so mlflow.parentRunId nests them under it in the UI).
+TAG_TRAIN_RUN = "thermodepth.train_run_id"
+TAG_PARENT_RUN = "mlflow.parentRunId"
 
 # MLflow's HTTP client retries an unreachable server with exponential backoff for about two
 # minutes by default; a stage should not hang that long for best-effort logging. setdefault:
@@ -174,9 +183,19 @@ def _quiet_mlflow() -> Iterator[None]:
 
 
 def _one_line(err: BaseException) -> str:
-    text = str(err).strip().splitlines()
+    """``Type: first line`` of the innermost cause: a store wraps the real reason (e.g.
+    ``sqlite3.OperationalError: attempt to write a readonly database``) in SQLAlchemy's and
+    MLflow's exceptions, whose first line is often only SQLAlchemy's autoflush advice."""
+    root = err
+    seen = {id(root)}
+    while (nxt := root.__cause__ or root.__context__) is not None and id(nxt) not in seen:
+        seen.add(id(nxt))
+        root = nxt
+    text = str(root).strip().splitlines()
     first = text[0] if text else ""
-    return f"{type(err).__name__}: {first[:300]}"
+    name = f"{type(root).__module__}.{type(root).__name__}".removeprefix("builtins.")
+    outer = "" if root is err else f"{type(err).__name__}: "
+    return f"{outer}{name}: {first[:300]}"
 
 
 class Run:
@@ -248,10 +267,7 @@ class Run:
                 )
                 text = text[: MAX_PARAM_VALUE_LENGTH - 3] + "..."
             items.append(Param(key, text))
-        for i in range(0, len(items), PARAMS_PER_BATCH):
-            batch = items[i : i + PARAMS_PER_BATCH]
-            if not self._call("log_params", "log_batch", self._run_id, params=batch):
-                return
+        self._call("log_params", "log_batch", self._run_id, params=items)
 
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
         """Log scalar metrics at ``step`` (MLflow's default step 0 when None)."""
@@ -262,10 +278,7 @@ class Run:
         stamp = int(time.time() * 1000)
         step_ = 0 if step is None else int(step)
         items = [Metric(k, float(v), stamp, step_) for k, v in metrics.items()]
-        for i in range(0, len(items), METRICS_PER_BATCH):
-            batch = items[i : i + METRICS_PER_BATCH]
-            if not self._call("log_metrics", "log_batch", self._run_id, metrics=batch):
-                return
+        self._call("log_metrics", "log_batch", self._run_id, metrics=items)
 
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         """Set run tags (values as strings, cut to MLflow's 8000-character limit; None skipped)."""
@@ -274,10 +287,7 @@ class Run:
         from mlflow.entities import RunTag
 
         items = [RunTag(k, str(v)[:MAX_TAG_VALUE_LENGTH]) for k, v in tags.items() if v is not None]
-        for i in range(0, len(items), PARAMS_PER_BATCH):
-            batch = items[i : i + PARAMS_PER_BATCH]
-            if not self._call("set_tags", "log_batch", self._run_id, tags=batch):
-                return
+        self._call("set_tags", "log_batch", self._run_id, tags=items)
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         """Copy a file (or a directory's contents, under its name) into the run's artifacts."""
@@ -291,6 +301,77 @@ class Run:
             self._call("log_artifact", "log_artifact", self._run_id, str(path), artifact_path)
         else:
             self.disable("log_artifact", FileNotFoundError(f"{path}: no such file"))
+
+    def log_depth_model(
+        self, checkpoint: str | Path, scene: str, input_example: np.ndarray
+    ) -> str | None:
+        """Log ``checkpoint`` as a pyfunc model (:class:`thermodepth.serving.DepthModel`) in this
+        run, register it as ``thermodepth-<scene>`` and point the alias ``best`` at the new
+        version; returns ``models:/thermodepth-<scene>/<version>`` (None if tracking is off).
+
+        Signature: uint16 ``[-1, H, W]`` (``H, W`` of ``input_example``, the processed frames)
+        → float32 ``[-1, train.height, train.width]``. The thermodepth sources travel with the
+        model (``code_paths``), so it loads where thermodepth is not installed, given torch,
+        numpy and OpenCV; pip requirements are pinned from this environment, not inferred.
+        """
+        if self._client is None:
+            return None
+        example = np.asarray(input_example)
+        if example.ndim != 3 or example.dtype != np.uint16:
+            raise ValueError(
+                f"log_depth_model: example must be uint16 [N, H, W], got {example.shape}"
+            )
+        try:
+            with _quiet_mlflow():
+                return self._log_depth_model(Path(checkpoint), scene, example)
+        except Exception as err:  # best-effort, like every tracking call
+            self.disable("log_depth_model", err)
+            return None
+
+    def _log_depth_model(self, checkpoint: Path, scene: str, example: np.ndarray) -> str:
+        import importlib.metadata as md
+
+        import mlflow
+        from mlflow.models import ModelSignature
+        from mlflow.types.schema import Schema, TensorSpec
+
+        import thermodepth
+        from thermodepth import serving
+        from thermodepth.checkpoint import checkpoint_params, load_checkpoint
+
+        params = checkpoint_params(load_checkpoint(checkpoint), checkpoint)
+        h, w = example.shape[1:]
+        signature = ModelSignature(
+            inputs=Schema([TensorSpec(np.dtype(np.uint16), (-1, h, w))]),
+            outputs=Schema(
+                [TensorSpec(np.dtype(np.float32), (-1, params.train.height, params.train.width))]
+            ),
+        )
+        requirements = [
+            f"{dist}=={md.version(dist)}"
+            for dist in ("torch", "numpy", "opencv-python-headless", "pyyaml", "tqdm", "mlflow")
+        ]
+        name = MODEL_NAME.format(scene=scene)
+        previous = mlflow.get_tracking_uri()
+        mlflow.set_tracking_uri(self._uri)
+        try:
+            # the fluent API needs an active run: resume ours (its status is set again by end())
+            with mlflow.start_run(run_id=self._run_id):
+                info = mlflow.pyfunc.log_model(
+                    name=MODEL_ARTIFACT,
+                    python_model=serving.DepthModel(),
+                    artifacts={serving.CHECKPOINT_ARTIFACT: str(checkpoint)},
+                    code_paths=[str(Path(thermodepth.__file__).parent)],
+                    signature=signature,
+                    input_example=example,
+                    pip_requirements=requirements,
+                    registered_model_name=name,
+                )
+        finally:
+            mlflow.set_tracking_uri(previous)
+        version = str(info.registered_model_version)
+        self._client.set_registered_model_alias(name, MODEL_ALIAS, version)
+        return f"models:/{name}/{version}"
 
     def end(self, status: str = "FINISHED") -> None:
         """Mark the run FINISHED / FAILED / KILLED (start_run does this)."""

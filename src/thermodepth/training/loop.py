@@ -377,6 +377,8 @@ def train(
     with tracking.start_run(
         experiment=f"train_{scene}", run_name="train", project_root=root, tags=tags
     ) as run:
+        # lineage: every checkpoint names the run that wrote it; eval runs link to it
+        fingerprints["mlflow_run_id"] = run.run_id
         run.log_params(config.to_dict(params))
         run.log_metrics({f"baseline_{k}": float(v) for k, v in baseline.items()}, step=0)
         epoch_bar = tqdm(
@@ -473,6 +475,13 @@ def train(
         run.set_tags(
             {k: result[k] for k in result if k.startswith("beats_")}  # constant, layout, pose
         )
+        best_depth = checkpoint_path(paths.checkpoint_dir, "best_depth")
+        if run.enabled and best_depth.is_file():
+            # models:/thermodepth-<scene>@best; the example: one processed validation frame
+            example = (val_seqs or train_seqs)[0].read_thermal(0)[None]
+            model_uri = run.log_depth_model(best_depth, scene, example)
+            if model_uri:
+                print(f"train {scene}: best depth model registered as {model_uri} (alias best)")
     _print_summary(scene, result, paths, time.monotonic() - started)
     return result
 
