@@ -93,3 +93,15 @@ def test_timing_sums_the_epoch_seconds(tmp_path: Path) -> None:
     out = summarize_timing(tmp_path, ("indoor", "outdoor"))
     assert out["indoor_train_minutes"] == 1.5
     assert math.isnan(out["outdoor_train_minutes"])  # an epoch of unknown time: unknown total
+
+
+def test_readme_table_is_the_committed_summary() -> None:
+    """The README's results table is the one `summarize.py --readme-table` prints for the
+    committed metrics/summary.json (regenerate it after a repro that changes the numbers)."""
+    from thermodepth.summary import README_END, README_START, readme_table
+
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    block = readme[readme.index(README_START) : readme.index(README_END) + len(README_END)]
+    summary = json.loads((root / "metrics" / "summary.json").read_text())
+    assert block == readme_table(summary)

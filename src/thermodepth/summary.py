@@ -103,3 +103,32 @@ def summarize_timing(metrics_dir: str | Path, scenes: tuple[str, ...]) -> dict[s
         total = math.fsum(seconds) if seconds else math.nan
         out[f"{scene}_train_minutes"] = round(total / 60.0, 2)
     return out
+
+
+README_START = "<!-- results table: written by `python pipeline/summarize.py --readme-table` -->"
+README_END = "<!-- end of results table -->"
+_GROUP_LABELS = {
+    "indoor_lit": "Indoor well-lit",
+    "indoor_dark": "Indoor dark",
+    "outdoor_night": "Outdoor night",
+}
+
+
+def readme_table(summary: dict[str, float]) -> str:
+    """The README's results table from a summary (:func:`summarize`): per depth test group,
+    AbsRel and δ<1.25 of the model beside the layout prior and the constant depth."""
+    lines = [
+        "| test group | AbsRel ours | AbsRel layout prior | AbsRel constant | δ<1.25 ours "
+        "| δ<1.25 layout prior |",
+        "|---|---|---|---|---|---|",
+    ]
+    for group, label in _GROUP_LABELS.items():
+        if f"{group}_abs_rel" not in summary:
+            continue
+        v = {k: summary[f"{group}_{k}"] for k in ("abs_rel", "prior_abs_rel", "constant_abs_rel")}
+        a1, prior_a1 = summary[f"{group}_a1"], summary[f"{group}_prior_a1"]
+        lines.append(
+            f"| {label} | {v['abs_rel']:.3f} | {v['prior_abs_rel']:.3f} | "
+            f"{v['constant_abs_rel']:.3f} | {a1:.3f} | {prior_a1:.3f} |"
+        )
+    return "\n".join([README_START, *lines, README_END])
