@@ -278,6 +278,12 @@ def test_git_commit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     subprocess.run([*git, "commit", "-q", "-m", "m"], cwd=repo, check=True)
     expected = (repo / ".git" / "refs" / "heads" / "main").read_text().strip()
     assert tracking.git_commit(repo) == expected
+    # an image's project copy is no repository: its build revision stands in; git wins
+    monkeypatch.setenv("THERMODEPTH_REVISION", "abc123")
+    assert tracking.source_commit(tmp_path / "not_a_repo") == "abc123"
+    assert tracking.source_commit(repo) == expected
+    monkeypatch.delenv("THERMODEPTH_REVISION")
+    assert tracking.source_commit(tmp_path / "not_a_repo") is None
 
 
 def test_import_does_not_import_mlflow() -> None:

@@ -43,6 +43,9 @@ ENV_TRACKING_SWITCH = "THERMODEPTH_TRACKING"
 # parent repository, not at the executor's temporary copy (dvc/repo/experiments/queue/base.py).
 ENV_DVC_ROOT = "DVC_ROOT"
 ENV_DVC_EXP_NAME = "DVC_EXP_NAME"
+# The source revision an image was built from (Dockerfile build arg REVISION): the image's
+# project copy is no git repository, so this is its commit.
+ENV_REVISION = "THERMODEPTH_REVISION"
 
 DB_NAME = "mlflow.db"
 ARTIFACTS_DIR = "mlartifacts"
@@ -129,6 +132,13 @@ def git_commit(project_root: str | Path) -> str | None:
         return None
     commit = out.stdout.strip()
     return commit if out.returncode == 0 and commit else None
+
+
+def source_commit(project_root: str | Path) -> str | None:
+    """The commit of the code that runs: the git HEAD of ``project_root`` when it is a git
+    repository (e.g. a clone mounted into the image), else ``$THERMODEPTH_REVISION`` (the
+    revision the image was built from), else None."""
+    return git_commit(project_root) or os.environ.get(ENV_REVISION) or None
 
 
 def dvc_lock_hash(project_root: str | Path, stage_name: str) -> str | None:
@@ -434,7 +444,7 @@ def start_run(
         run = Run(None, None, "disabled")
     else:
         all_tags: dict[str, Any] = {"thermodepth.project_root": str(root)}
-        commit = git_commit(root)
+        commit = source_commit(root)
         if commit:
             all_tags["mlflow.source.git.commit"] = commit
         if os.environ.get(ENV_DVC_EXP_NAME):
