@@ -687,3 +687,26 @@ def test_training_selects_best_pose_by_pose_score_not_ate(
     )
     assert "val/negative_scale_fraction" in run.data.metrics
     assert run.data.tags["beats_layout_prior"] == str(result["beats_layout_prior"])
+
+
+def test_evaluation_runs_with_the_training_thread_count(tmp_path: Path) -> None:
+    """The eval stages use the checkpoint's train.threads (metrics independent of the cores)."""
+    import dataclasses
+
+    from conftest import tiny_train_params
+    from thermodepth import evaluation
+    from thermodepth.checkpoint import save_checkpoint
+    from thermodepth.models import DepthPoseNet
+
+    params = tiny_train_params(batch_size=1, epoch_size=1, num_val_images=0)
+    params = dataclasses.replace(params, train=dataclasses.replace(params.train, threads=3))
+    save_checkpoint(
+        tmp_path / "best_depth.pt", model=DepthPoseNet(params.model), optimizer=None, epoch=1,
+        global_step=1, params=params, metrics={}, best={}, extra={"mlflow_run_id": "abc"},
+    )  # fmt: skip
+    try:
+        _, _, epoch, run_id = evaluation._load(tmp_path, "best_depth", torch.device("cpu"))
+        assert torch.get_num_threads() == 3
+    finally:
+        torch.set_num_threads(1)
+    assert (epoch, run_id) == (1, "abc")

@@ -172,9 +172,14 @@ def _log(
 def _load(
     checkpoint_dir: str | Path, name: str, device: torch.device
 ) -> tuple[Any, Params, int, str | None]:
-    """Model, its params, its epoch and the MLflow run id of its training (None: untracked)."""
+    """Model, its params, its epoch and the MLflow run id of its training (None: untracked).
+
+    Sets the intra-op thread count to the one the model was trained with (``train.threads`` of
+    its params): test metrics, too, should not depend on the machine's core count.
+    """
     path = checkpoint_path(checkpoint_dir, name)
     model, params = load_model(path, device)
+    torch.set_num_threads(params.train.threads)
     state = load_checkpoint(path)
     return model, params, int(state["epoch"]), state.get("mlflow_run_id")
 
