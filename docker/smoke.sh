@@ -144,14 +144,14 @@ host_volume_repro() { # a clone on the host, mounted at /app, run as an uid the 
     work=$(mktemp -d /var/tmp/thermodepth-smoke.XXXXXX)
     git clone -q --no-hardlinks -b "$(git rev-parse --abbrev-ref HEAD)" "$PWD" "$work/project" \
         || return
-    if [[ -n "$profile" ]]; then
-        PYTHONPATH="$work/project/src" python3 "$work/project/pipeline/apply_profile.py" \
-            "$work/project/$profile" --params "$work/project/params.yaml" || return
-    fi
     chown -R "$host_uid:$host_uid" "$work/project"
+    local as_host=(podman run "${run_args[@]}" --user "$host_uid:$host_uid" -v "$work/project:/app"
+        "$image")
+    if [[ -n "$profile" ]]; then
+        "${as_host[@]}" python pipeline/apply_profile.py "$profile" || return
+    fi
     # shellcheck disable=SC2086  # a word list of stage names
-    podman run "${run_args[@]}" --user "$host_uid:$host_uid" -v "$work/project:/app" "$image" \
-        dvc repro --quiet $repro_targets || return
+    "${as_host[@]}" dvc repro --quiet $repro_targets || return
     local outputs=("$work/project/data/processed" "$work/project/dvc.lock")
     for out in "${outputs[@]}"; do
         [[ -e "$out" ]] || { echo "missing on the host: $out"; return 1; }
