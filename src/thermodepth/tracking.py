@@ -171,6 +171,15 @@ def dvc_lock_hash(project_root: str | Path, stage_name: str) -> str | None:
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
+def _dist_version(name: str) -> str | None:
+    import importlib.metadata as md
+
+    try:
+        return md.version(name)
+    except md.PackageNotFoundError:
+        return None
+
+
 def _param_value(value: Any) -> str:
     if isinstance(value, str):
         return value
@@ -198,7 +207,9 @@ def _one_line(err: BaseException) -> str:
     MLflow's exceptions, whose first line is often only SQLAlchemy's autoflush advice."""
     root = err
     seen = {id(root)}
-    while (nxt := root.__cause__ or root.__context__) is not None and id(nxt) not in seen:
+    # explicit causes only (raise ... from ...): an implicit __context__ is often an unrelated
+    # exception handled inside the library (e.g. StopIteration in importlib.metadata)
+    while (nxt := root.__cause__) is not None and id(nxt) not in seen:
         seen.add(id(nxt))
         root = nxt
     text = str(root).strip().splitlines()
@@ -339,8 +350,6 @@ class Run:
             return None
 
     def _log_depth_model(self, checkpoint: Path, scene: str, example: np.ndarray) -> str:
-        import importlib.metadata as md
-
         import mlflow
         from mlflow.models import ModelSignature
         from mlflow.types.schema import Schema, TensorSpec
@@ -357,10 +366,10 @@ class Run:
                 [TensorSpec(np.dtype(np.float32), (-1, params.train.height, params.train.width))]
             ),
         )
-        requirements = [
-            f"{dist}=={md.version(dist)}"
-            for dist in ("torch", "numpy", "opencv-python-headless", "pyyaml", "tqdm", "mlflow")
-        ]
+        dists = ["torch", "numpy", "opencv-python-headless", "pyyaml", "tqdm", "pandas"]
+        # full mlflow, or mlflow-skinny (the runtime image): the same mlflow package
+        dists.append("mlflow" if _dist_version("mlflow") else "mlflow-skinny")
+        requirements = [f"{d}=={_dist_version(d)}" for d in dists if _dist_version(d)]
         name = MODEL_NAME.format(scene=scene)
         previous = mlflow.get_tracking_uri()
         mlflow.set_tracking_uri(self._uri)
