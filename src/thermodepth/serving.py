@@ -32,9 +32,9 @@ class DepthModel(mlflow.pyfunc.PythonModel):
         path = context.artifacts[CHECKPOINT_ARTIFACT]
         self._model, self._params = load_model(path, torch.device("cpu"))
 
-    # model_input has no type hint on purpose: MLflow reads one as a schema for per-row inputs
-    # (list[...]) and warns on anything else; the signature logged with the model declares it.
-    def predict(self, context: Any, model_input, params: dict | None = None) -> np.ndarray:
+    def predict(
+        self, context: Any, model_input: np.ndarray, params: dict | None = None
+    ) -> np.ndarray:
         """Depth of raw frames.
 
         Args:
