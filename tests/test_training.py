@@ -374,10 +374,52 @@ def test_reference_run_outputs(reference: tuple[TrainPaths, dict[str, Any], str]
     assert load_checkpoint(paths.checkpoint_dir / "best_depth.pt")["optimizer"] is None
 
 
+def test_curves_tsv_holds_every_epoch(reference: tuple[TrainPaths, dict[str, Any], str]) -> None:
+    """metrics/train_<scene>.tsv: one row per epoch, the epoch records' values, wall seconds."""
+    import csv
+
+    paths, result, _ = reference
+    assert paths.curves == paths.metrics_path.with_suffix(".tsv")
+    with paths.curves.open(newline="") as fh:
+        rows = list(csv.DictReader(fh, delimiter="\t"))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
+    state = load_checkpoint(paths.checkpoint_dir / "last.pt")
+    for row, record in zip(rows, state["history"]["epochs"], strict=True):
+        for key in ("abs_rel", "ate", "re", "loss", "layout_prior_abs_rel", "static_ate"):
+            assert float(row[key]) == record[key], key  # repr: exact round trip
+    last = rows[-1]
+    assert float(last["abs_rel"]) == result["final"]["abs_rel"]
+    seconds = [float(r["seconds"]) for r in rows]
+    assert all(s > 0 for s in seconds)
+    assert seconds == pytest.approx(state["history"]["epoch_seconds"], abs=1e-3)
+
+
+def test_set_aside_keeps_the_newest_runs(tmp_path: Path) -> None:
+    from thermodepth.training.resume import previous_dir, prune_previous, set_aside
+
+    ckdir = tmp_path / "checkpoints" / "indoor"
+    previous = previous_dir(ckdir)
+    for name in ("20261201T000000Z", "20261202T000000Z", "20261202T000000Z-2", "notes"):
+        (previous / name).mkdir(parents=True)
+    ckdir.mkdir()
+    (ckdir / "last.pt").write_bytes(b"x")
+    moved = set_aside(ckdir, keep=2)
+    assert moved is not None and (moved / "last.pt").read_bytes() == b"x"
+    assert sorted(p.name for p in previous.iterdir()) == sorted(
+        ["20261202T000000Z-2", moved.name, "notes"]  # the 2 newest runs; foreign folders stay
+    )
+    assert not list(ckdir.glob("*.pt"))
+    assert prune_previous(ckdir, 0) == [previous / "20261202T000000Z-2", moved]
+    assert [p.name for p in previous.iterdir()] == ["notes"]
+    (ckdir / "last.pt").write_bytes(b"y")
+    assert set_aside(ckdir, keep=0) is None  # keep 0: moved and deleted at once
+    assert [p.name for p in previous.iterdir()] == ["notes"]
+
+
 def test_mlflow_holds_the_run(reference: tuple[TrainPaths, dict[str, Any], str]) -> None:
     from mlflow.tracking import MlflowClient
 
-    _, result, uri = reference
+    paths, result, uri = reference
     client = MlflowClient(tracking_uri=uri)
     exp = client.get_experiment_by_name(f"train_{SCENE}")
     assert exp is not None
@@ -401,6 +443,15 @@ def test_mlflow_holds_the_run(reference: tuple[TrainPaths, dict[str, Any], str])
     assert {"checkpoints", "val_images", "train.json", "train.png"} <= artifacts
     val_images = client.list_artifacts(run.info.run_id, "val_images")
     assert len(val_images) == 3
+    assert "train.tsv" in artifacts
+    run_id = run.info.run_id
+    # lineage: the checkpoints name their run; the best depth model is registered from it
+    for name in ("last", "best_depth"):
+        assert load_checkpoint(paths.checkpoint_dir / f"{name}.pt")["mlflow_run_id"] == run_id
+    version = MlflowClient(tracking_uri=uri, registry_uri=uri).get_model_version_by_alias(
+        f"thermodepth-{SCENE}", "best"
+    )
+    assert version.run_id == run_id
 
 
 def test_same_seed_same_weights(
@@ -508,3 +559,27 @@ def test_changed_params_start_fresh_and_keep_the_old(
     assert decision.state is not None and "resuming" in decision.message
     decision = decide_resume(ckdir, tiny_params, SCENE, "other data")
     assert decision.state is None and "data" in decision.message
+
+
+def test_train_fixes_the_intra_op_thread_count(
+    tmp_path: Path, data: tuple[Path, Path], tiny_params: Params, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """train.threads is applied before anything is computed (the weights depend on it)."""
+    from thermodepth.training import loop
+
+    seen: list[int] = []
+
+    def stop(name: str) -> torch.device:  # the first call after the thread setting
+        seen.append(torch.get_num_threads())
+        raise InterruptedError
+
+    monkeypatch.setattr(loop, "resolve_device", stop)
+    params = dataclasses.replace(
+        tiny_params, train=dataclasses.replace(tiny_params.train, threads=3)
+    )
+    try:
+        with pytest.raises(InterruptedError):
+            train(_paths(data, tmp_path), SCENE, params, project_root=tmp_path, progress=False)
+    finally:
+        torch.set_num_threads(1)
+    assert seen == [3]

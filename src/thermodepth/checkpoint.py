@@ -51,6 +51,10 @@ KEYS_ADDED: dict[tuple[str, str], Any] = {
     ("loss", "static_mask_ssim"): "as_pe",
     ("train", "loss_image_order"): "map_then_augment",
     ("train", "pose_lr_scale"): 1.0,
+    # Before train.threads the count was PyTorch's per-machine default; 1 is what evaluation of
+    # such a checkpoint then uses (a result-invariant choice for eval up to float summation order).
+    ("train", "threads"): 1,
+    ("train", "keep_previous"): 2,
 }
 
 

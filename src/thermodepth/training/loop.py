@@ -38,7 +38,11 @@ from thermodepth.training.dataset import (
     make_loader,
     processed_sequences,
 )
-from thermodepth.training.figures import save_training_curves, save_validation_panel
+from thermodepth.training.figures import (
+    save_training_curves,
+    save_validation_panel,
+    write_training_curves_tsv,
+)
 from thermodepth.training.resume import code_fingerprint, decide_resume, fingerprint_files
 from thermodepth.training.validation import Validator
 
@@ -59,6 +63,12 @@ class TrainPaths:
     checkpoint_dir: Path
     metrics_path: Path
     figure_path: Path
+    # per-epoch curves as data (dvc plots); None: beside metrics_path, as ``.tsv``
+    curves_path: Path | None = None
+
+    @property
+    def curves(self) -> Path:
+        return self.curves_path or self.metrics_path.with_suffix(".tsv")
 
 
 @dataclass
@@ -82,6 +92,8 @@ class TrainState:
     epochs: list[dict[str, float]] = field(default_factory=list)
     step_loss: list[float] = field(default_factory=list)
     metrics: dict[str, float] = field(default_factory=dict)
+    # wall seconds per epoch (curves TSV only: machine-dependent, so never in the metrics)
+    epoch_seconds: list[float] = field(default_factory=list)
 
 
 def seed_everything(seed: int) -> None:
@@ -211,6 +223,9 @@ def _restore(
         epochs=[dict(e) for e in history.get("epochs", [])],
         step_loss=[float(x) for x in history.get("step_loss", torch.zeros(0)).tolist()],
         metrics=dict(state.get("metrics", {})),
+        # a last.pt written before epoch times were kept: unknown (NaN) for its epochs
+        epoch_seconds=[float(x) for x in history.get("epoch_seconds", [])]
+        + [math.nan] * (int(state["epoch"]) - len(history.get("epoch_seconds", []))),
     )
 
 
@@ -229,6 +244,7 @@ def _save_all(
         "history": {
             "epochs": st.epochs,
             "step_loss": torch.tensor(st.step_loss, dtype=torch.float64),
+            "epoch_seconds": list(st.epoch_seconds),
         },
     }
     common = {
@@ -296,6 +312,8 @@ def train(
         The metrics written to ``paths.metrics_path`` (empty when stopped early).
     """
     tp = params.train
+    # A fixed intra-op thread count: the weights depend on it (train.threads, params.yaml).
+    torch.set_num_threads(tp.threads)
     device = resolve_device(tp.device)  # the one device rule (train, eval, infer)
     root = Path(project_root) if project_root is not None else tracking.find_project_root()
     cache, train_seqs, val_seqs = _open_inputs(paths, scene, params)
@@ -359,6 +377,8 @@ def train(
     with tracking.start_run(
         experiment=f"train_{scene}", run_name="train", project_root=root, tags=tags
     ) as run:
+        # lineage: every checkpoint names the run that wrote it; eval runs link to it
+        fingerprints["mlflow_run_id"] = run.run_id
         run.log_params(config.to_dict(params))
         run.log_metrics({f"baseline_{k}": float(v) for k, v in baseline.items()}, step=0)
         epoch_bar = tqdm(
@@ -370,6 +390,7 @@ def train(
             disable=not progress,
         )
         for epoch in epoch_bar:
+            epoch_started = time.monotonic()
             model.train()
             loader = make_loader(
                 dataset,
@@ -416,6 +437,7 @@ def train(
                 )
             record = _epoch_record(st.epoch, means, val, baselines)
             st.epochs.append(record)
+            st.epoch_seconds.append(time.monotonic() - epoch_started)
             _save_all(paths, model, optimizer, params, st, improved, fingerprints)
             run.log_metrics({f"val/{k}": float(val[k]) for k in _VAL_KEYS}, step=st.epoch)
             run.log_metrics({f"val/{k}": v for k, v in baselines.items()}, step=st.epoch)
@@ -442,15 +464,24 @@ def train(
             f"train {scene} ({tp.mode})",
             loss_label,
         )
+        write_training_curves_tsv(st.epochs, st.epoch_seconds, paths.curves)
         for name in ("best_depth", "best_pose"):
             path = checkpoint_path(paths.checkpoint_dir, name)
             if path.is_file():
                 run.log_artifact(path, "checkpoints")
         run.log_artifact(paths.metrics_path)
+        run.log_artifact(paths.curves)
         run.log_artifact(paths.figure_path)
         run.set_tags(
             {k: result[k] for k in result if k.startswith("beats_")}  # constant, layout, pose
         )
+        best_depth = checkpoint_path(paths.checkpoint_dir, "best_depth")
+        if run.enabled and best_depth.is_file():
+            # models:/thermodepth-<scene>@best; the example: one processed validation frame
+            example = (val_seqs or train_seqs)[0].read_thermal(0)[None]
+            model_uri = run.log_depth_model(best_depth, scene, example)
+            if model_uri:
+                print(f"train {scene}: best depth model registered as {model_uri} (alias best)")
     _print_summary(scene, result, paths, time.monotonic() - started)
     return result
 
