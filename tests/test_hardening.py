@@ -610,6 +610,23 @@ def test_resource_params_alias_bomb_is_refused_with_a_short_line(tmp_path: Path,
 
 
 @pytest.mark.resource
+def test_resource_make_repro_checks_params_before_dvc_parses_them(tmp_path: Path) -> None:
+    # DVC's YAML parser has no alias bound: `make repro` runs our bounded loader first.
+    recipe = (ROOT / "Makefile").read_text().split("\nrepro:", 1)[1].split("\n\n", 1)[0]
+    lines = [ln.strip().lstrip("@") for ln in recipe.splitlines()[1:]]
+    check = next(i for i, ln in enumerate(lines) if "load_params" in ln)
+    assert check < next(i for i, ln in enumerate(lines) if "dvc repro" in ln)
+    _params_file(tmp_path, **{"train__lr": alias_bomb(9)})  # writes tmp_path/params.yaml
+    snippet = lines[check].split(" -c ", 1)[1].strip("'")
+    result = subprocess.run(
+        [sys.executable, "-c", snippet], cwd=tmp_path, capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 1
+    errors = [ln for ln in result.stderr.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and "alias" in errors[0] and "Traceback" not in result.stderr
+
+
+@pytest.mark.resource
 def test_resource_yaml_document_size_is_bounded(tmp_path: Path) -> None:
     path = tmp_path / "params.yaml"
     path.write_text((ROOT / "params.yaml").read_text() + "#" * 2_000_000 + "\n")
