@@ -40,6 +40,9 @@ _LOCAL_PIP_SOURCES = (
     "PIP_REQUIRE_VIRTUALENV",
 )
 
+# make's own lines ("make: *** ...", "make[1]: *** ..." when run under `make test`)
+MAKE_MESSAGE = re.compile(r"^make(\[\d+\])?: ")
+
 
 def _make() -> str:
     found = shutil.which("make")
@@ -178,7 +181,7 @@ def test_interpreter_is_checked_first_with_one_line(tmp_path: Path) -> None:
         check=False,
     )
     assert out.returncode != 0
-    errors = [ln for ln in out.stderr.splitlines() if not ln.startswith("make:")]
+    errors = [ln for ln in out.stderr.splitlines() if not MAKE_MESSAGE.match(ln)]
     assert len(errors) == 1, out.stderr
     assert "needs Python 3.11" in errors[0] and "is 3.12" in errors[0]
     assert not venv.exists(), "nothing may be created before the interpreter check"
@@ -195,7 +198,7 @@ def test_missing_interpreter_is_one_line(tmp_path: Path) -> None:
         check=False,
     )
     assert out.returncode != 0
-    errors = [ln for ln in out.stderr.splitlines() if not ln.startswith("make:")]
+    errors = [ln for ln in out.stderr.splitlines() if not MAKE_MESSAGE.match(ln)]
     assert errors == [
         "error: thermodepth needs Python 3.11; python3.99-not-here not found "
         "(use make PYTHON=python3.11)"

@@ -77,6 +77,18 @@ def test_model_is_registered_with_alias_best(store: dict) -> None:
     assert str(version.version) == "1" and version.run_id == store["run_id"]
 
 
+def test_logging_the_model_leaves_no_pinned_tracking_uri(
+    store: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # log_depth_model switches MLflow's process-wide URI; afterwards the environment variable
+    # must decide again (it once stayed pinned, and a later registry lookup read another store).
+    import mlflow
+
+    other = f"sqlite:///{tmp_path / 'other.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", other)
+    assert mlflow.get_tracking_uri() == other
+
+
 def test_registry_model_predicts_what_infer_writes(
     store: dict, infer_depth: np.ndarray, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -4,6 +4,7 @@ MLflow read-back — on a tiny processed dataset made the real way (raw → extr
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import os
 import signal
@@ -21,6 +22,7 @@ import torch
 import yaml
 
 from conftest import make_processed_vivid, tiny_train_params
+from thermodepth import checkpoint as ckpt_module
 from thermodepth import config
 from thermodepth.checkpoint import load_checkpoint, load_model
 from thermodepth.data.preprocess import raw_to_input
@@ -483,9 +485,22 @@ def test_resume_after_stop_equals_uninterrupted(
     assert "resuming from" in capsys.readouterr().out
     _assert_same_run(reference[0].checkpoint_dir, paths.checkpoint_dir)
     assert result == reference[1]
-    for name in ("last", "best_depth", "best_pose"):  # the same bytes: DVC records one hash
-        ref = (reference[0].checkpoint_dir / f"{name}.pt").read_bytes()
-        assert (paths.checkpoint_dir / f"{name}.pt").read_bytes() == ref, name
+    # The same bytes apart from provenance: the MLflow run id (the reference run is tracked,
+    # this one is not) and the wall-clock epoch times differ between any two runs.
+    for name in ("last", "best_depth", "best_pose"):
+        ref = _bytes_without_provenance(reference[0].checkpoint_dir / f"{name}.pt")
+        assert _bytes_without_provenance(paths.checkpoint_dir / f"{name}.pt") == ref, name
+
+
+def _bytes_without_provenance(path: Path) -> bytes:
+    """The checkpoint re-serialized by ``save_checkpoint``'s own canonical writer with the
+    provenance entries blanked (``mlflow_run_id``, ``history.epoch_seconds``)."""
+    state = load_checkpoint(path)
+    state["mlflow_run_id"] = None
+    state["history"]["epoch_seconds"] = []
+    buf = io.BytesIO()
+    torch.save(ckpt_module._canonical(state), buf)
+    return buf.getvalue()
 
 
 def test_resume_after_sigkill_equals_uninterrupted(

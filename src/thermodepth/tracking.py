@@ -405,7 +405,13 @@ class Run:
         dists.append("mlflow" if _dist_version("mlflow") else "mlflow-skinny")
         requirements = [f"{d}=={_dist_version(d)}" for d in dists if _dist_version(d)]
         name = MODEL_NAME.format(scene=scene)
-        previous = mlflow.get_tracking_uri()
+        # mlflow.set_tracking_uri pins a process-wide URI (and sets MLFLOW_TRACKING_URI); restoring
+        # with get_tracking_uri()'s value would keep it pinned, so that a later change of the
+        # environment variable is ignored. Restore the unpinned state and the variable exactly
+        # (MLflow has no public way to undo set_tracking_uri).
+        from mlflow.tracking._tracking_service import utils as mlflow_uri
+
+        pinned, env = mlflow_uri._tracking_uri, os.environ.get("MLFLOW_TRACKING_URI")
         mlflow.set_tracking_uri(self._uri)
         try:
             # the fluent API needs an active run: resume ours (its status is set again by end())
@@ -421,7 +427,11 @@ class Run:
                     registered_model_name=name,
                 )
         finally:
-            mlflow.set_tracking_uri(previous)
+            mlflow.set_tracking_uri(pinned)
+            if env is None:
+                os.environ.pop("MLFLOW_TRACKING_URI", None)
+            else:
+                os.environ["MLFLOW_TRACKING_URI"] = env
         version = str(info.registered_model_version)
         self._client.set_registered_model_alias(name, MODEL_ALIAS, version)
         return f"models:/{name}/{version}"
