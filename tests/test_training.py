@@ -598,3 +598,29 @@ def test_train_fixes_the_intra_op_thread_count(
     finally:
         torch.set_num_threads(1)
     assert seen == [3]
+
+
+def test_training_curves_draw_each_baseline_beside_the_model(tmp_path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    from thermodepth.training import figures
+
+    records = [
+        {"epoch": 1, "abs_rel": 0.30, "baseline_abs_rel": 0.33, "layout_prior_abs_rel": 0.28},
+        {"epoch": 2, "abs_rel": 0.27, "baseline_abs_rel": 0.33, "layout_prior_abs_rel": 0.28},
+    ]
+    fig, ax = plt.subplots()
+    for key, style, label in figures._BASELINES["abs_rel"]:
+        figures._baseline_line(ax, [1, 2], records, key, style, label)
+    drawn = {line.get_label(): list(line.get_ydata()) for line in ax.get_lines()}
+    assert drawn == {"constant depth": [0.33, 0.33], "layout prior": [0.28, 0.28]}
+    figures._baseline_line(ax, [1, 2], records, "static_ate", "k--", "static camera")
+    assert len(ax.get_lines()) == 2  # records without the key (older runs): nothing drawn
+    plt.close(fig)
+    path = figures.save_training_curves(
+        [{**r, "ate": 0.1, "static_ate": 0.2} for r in records],
+        np.linspace(1.0, 0.5, 10),
+        tmp_path / "curves.png",
+        "test",
+    )
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

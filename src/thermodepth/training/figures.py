@@ -59,6 +59,33 @@ def save_validation_panel(
     return save_figure(fig, path)
 
 
+# The baselines drawn beside the model in the curves (the same frames and snippets, per epoch
+# record of training.validation): (record key, line style, legend label).
+_BASELINES: dict[str, tuple[tuple[str, str, str], ...]] = {
+    "abs_rel": (
+        ("baseline_abs_rel", "k--", "constant depth"),
+        ("layout_prior_abs_rel", "k:", "layout prior"),
+    ),
+    "ate": (
+        ("static_ate", "k--", "static camera"),
+        ("constant_velocity_ate", "k:", "constant velocity"),
+    ),
+}
+
+
+def _baseline_line(
+    ax: plt.Axes,
+    ep: Sequence[int],
+    epochs: Sequence[Mapping[str, float]],
+    key: str,
+    style: str,
+    label: str,
+) -> None:
+    """A baseline's per-epoch values, when the records have them (older runs do not)."""
+    if epochs and all(key in e for e in epochs):
+        ax.plot(ep, [e[key] for e in epochs], style, label=label)
+
+
 def save_training_curves(
     epochs: Sequence[Mapping[str, float]],
     step_loss: np.ndarray,
@@ -66,10 +93,12 @@ def save_training_curves(
     title: str,
     loss_label: str = "training loss (Eq. 3)",
 ) -> Path:
-    """Three panels: per-iteration loss, validation AbsRel vs. the constant baseline, ATE.
+    """Three panels: per-iteration loss, validation AbsRel and ATE beside their baselines.
 
     Args:
-        epochs: one record per epoch with ``epoch``, ``abs_rel``, ``baseline_abs_rel``, ``ate``.
+        epochs: one record per epoch with ``epoch``, ``abs_rel``, ``ate`` and, when present, the
+            baselines of :data:`_BASELINES` (constant depth, layout prior; static camera,
+            constant velocity), each drawn as a black line.
         step_loss: ``[global_step]`` total training loss per iteration.
     """
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
@@ -84,13 +113,17 @@ def save_training_curves(
     axes[0].legend(fontsize=8)
     ep = [int(e["epoch"]) for e in epochs]
     axes[1].plot(ep, [e["abs_rel"] for e in epochs], "o-", label="model")
-    axes[1].plot(ep, [e["baseline_abs_rel"] for e in epochs], "k--", label="constant depth")
+    for key, style, label in _BASELINES["abs_rel"]:
+        _baseline_line(axes[1], ep, epochs, key, style, label)
     axes[1].set_xlabel("epoch")
     axes[1].set_ylabel("val AbsRel (median-scaled)")
     axes[1].legend(fontsize=8)
-    axes[2].plot(ep, [e["ate"] for e in epochs], "o-")
+    axes[2].plot(ep, [e["ate"] for e in epochs], "o-", label="model")
+    for key, style, label in _BASELINES["ate"]:
+        _baseline_line(axes[2], ep, epochs, key, style, label)
     axes[2].set_xlabel("epoch")
     axes[2].set_ylabel("val ATE (5-frame)")
+    axes[2].legend(fontsize=8)
     for ax in axes:
         ax.grid(alpha=0.3)
     for ax in axes[1:]:
