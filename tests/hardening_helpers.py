@@ -14,6 +14,7 @@ import sys
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from thermodepth.params import Params, load_params
 
@@ -78,8 +79,11 @@ def model_params(height: int = 48, width: int = 64) -> Params:
     )
 
 
-def save_test_checkpoint(path: Path, params: Params, seed: int = 0, **extra: object) -> Path:
-    """A checkpoint of a freshly initialized network (``seed``) with ``params`` stored."""
+def save_test_checkpoint(
+    path: Path, params: Params, seed: int = 0, model: Any = None, **extra: object
+) -> Path:
+    """A checkpoint of a freshly initialized network (``seed``) with ``params`` stored; ``model``
+    saves that network's weights instead (e.g. another architecture than ``params`` says)."""
     import torch
 
     from thermodepth.checkpoint import save_checkpoint
@@ -88,7 +92,7 @@ def save_test_checkpoint(path: Path, params: Params, seed: int = 0, **extra: obj
     torch.manual_seed(seed)
     return save_checkpoint(
         path,
-        model=DepthPoseNet(params.model, load_pretrained=False),
+        model=DepthPoseNet(params.model, load_pretrained=False) if model is None else model,
         optimizer=None,
         epoch=1,
         global_step=1,

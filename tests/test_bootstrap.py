@@ -169,36 +169,32 @@ def _fake_python(tmp_path: Path, version: tuple[int, int]) -> Path:
     return fake
 
 
-def test_interpreter_is_checked_first_with_one_line(tmp_path: Path) -> None:
-    venv = tmp_path / "venv"
-    fake = _fake_python(tmp_path, (3, 12))
+def _venv_errors(venv: Path, python: str | Path) -> list[str]:
+    """``make -s venv`` with ``python``: it must fail; its stderr lines other than make's own."""
     out = subprocess.run(
-        [_make(), "-s", "venv", f"VENV={venv}", f"PYTHON={fake}"],
+        [_make(), "-s", "venv", f"VENV={venv}", f"PYTHON={python}"],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=60,
         check=False,
     )
-    assert out.returncode != 0
-    errors = [ln for ln in out.stderr.splitlines() if not MAKE_MESSAGE.match(ln)]
-    assert len(errors) == 1, out.stderr
+    assert out.returncode != 0, out.stderr
+    return [ln for ln in out.stderr.splitlines() if not MAKE_MESSAGE.match(ln)]
+
+
+def test_interpreter_is_checked_first_with_one_line(tmp_path: Path) -> None:
+    venv = tmp_path / "venv"
+    fake = _fake_python(tmp_path, (3, 12))
+    errors = _venv_errors(venv, fake)
+    assert len(errors) == 1, errors
     assert "needs Python 3.11" in errors[0] and "is 3.12" in errors[0]
     assert not venv.exists(), "nothing may be created before the interpreter check"
 
 
 def test_missing_interpreter_is_one_line(tmp_path: Path) -> None:
     venv = tmp_path / "venv"
-    out = subprocess.run(
-        [_make(), "-s", "venv", f"VENV={venv}", "PYTHON=python3.99-not-here"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
-    assert out.returncode != 0
-    errors = [ln for ln in out.stderr.splitlines() if not MAKE_MESSAGE.match(ln)]
+    errors = _venv_errors(venv, "python3.99-not-here")
     assert errors == [
         "error: thermodepth needs Python 3.11; python3.99-not-here not found "
         "(use make PYTHON=python3.11)"

@@ -13,46 +13,26 @@ import numpy as np
 import pytest
 import torch
 
-from thermodepth.checkpoint import load_model, save_checkpoint
+from hardening_helpers import model_params, save_test_checkpoint
+from thermodepth.checkpoint import load_model
 from thermodepth.cli import main
 from thermodepth.data.preprocess import raw_to_input, resize_thermal
 from thermodepth.models import DepthPoseNet
-from thermodepth.params import Params, load_params
+from thermodepth.params import Params
 
-ROOT = Path(__file__).resolve().parents[1]
 H, W = 64, 96  # model resolution stored in the checkpoint
 SCRIPT = Path(sys.executable).parent / "thermodepth"
 
 
 def _params() -> Params:
-    params = load_params(ROOT / "params.yaml")
-    return dataclasses.replace(
-        params,
-        train=dataclasses.replace(params.train, height=H, width=W),
-        model=dataclasses.replace(params.model, pretrained_weights=None),
-    )
-
-
-def _save(path: Path, model: torch.nn.Module, params: Params) -> Path:
-    return save_checkpoint(
-        path,
-        model=model,
-        optimizer=None,
-        epoch=1,
-        global_step=1,
-        params=params,
-        metrics={},
-        best={},
-    )
+    """The project's params with an ``H`` × ``W`` model (the checkpoint's resolution)."""
+    return model_params(H, W)
 
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     torch.set_num_threads(1)
-    torch.manual_seed(0)
-    return _save(
-        tmp_path_factory.mktemp("ckpt") / "best_depth.pt", DepthPoseNet(_params().model), _params()
-    )
+    return save_test_checkpoint(tmp_path_factory.mktemp("ckpt") / "best_depth.pt", _params())
 
 
 def _frames(n: int = 3, shape: tuple[int, int] = (48, 60)) -> np.ndarray:
@@ -195,7 +175,8 @@ def _bad_inputs(tmp: Path, checkpoint: Path) -> dict[str, tuple[Path, Path, str]
     # another architecture: a thermodepth checkpoint whose weights are a ResNet-50's
     p50 = _params()
     p50 = dataclasses.replace(p50, model=dataclasses.replace(p50.model, encoder="resnet50"))
-    other = _save(tmp / "resnet50.pt", DepthPoseNet(p50.model), _params())
+    resnet50 = DepthPoseNet(p50.model, load_pretrained=False)
+    other = save_test_checkpoint(tmp / "resnet50.pt", _params(), model=resnet50)
     foreign = tmp / "foreign.pt"
     torch.save({"state_dict": {"w": torch.zeros(2)}}, foreign)
     return {

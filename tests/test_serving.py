@@ -18,12 +18,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from conftest import fixture_thermal, tiny_train_params
+from hardening_helpers import save_test_checkpoint
 from thermodepth import cli, tracking
-from thermodepth.checkpoint import save_checkpoint
-from thermodepth.models import DepthPoseNet
 
 SCENE = "indoor"
 H, W = 40, 56  # "processed" frames; the model runs at 48x64 (tiny_train_params)
@@ -36,12 +34,7 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> dict:
     (root / "dvc.yaml").write_text("stages: {}\n")
     uri = f"sqlite:///{root / 'mlflow.db'}"
     params = tiny_train_params(batch_size=1, epoch_size=1, num_val_images=0)
-    torch.manual_seed(0)
-    model = DepthPoseNet(params.model).eval()
-    ckpt = save_checkpoint(
-        root / "best_depth.pt", model=model, optimizer=None, epoch=1, global_step=1,
-        params=params, metrics={}, best={}, extra={},
-    )  # fmt: skip
+    ckpt = save_test_checkpoint(root / "best_depth.pt", params, seed=0)
     rng = np.random.default_rng(0)
     frames = np.stack([fixture_thermal(H, W, rng) for _ in range(3)])
     with pytest.MonkeyPatch.context() as mp:
