@@ -18,7 +18,7 @@ stages:
       - src/thermodepth/synth/trajectories.py
       - src/thermodepth/data/__init__.py
       - src/thermodepth/data/layout.py
-      - src/thermodepth/data/splits.py   # the ViViD sequence names rendered
+      - src/thermodepth/vivid.py         # the ViViD sequence names rendered
       - src/thermodepth/params.py
       - src/thermodepth/config.py
       - src/thermodepth/fileio.py
@@ -44,6 +44,7 @@ stages:
     deps:
       - pipeline/extract.py
       - src/thermodepth/data
+      - src/thermodepth/vivid.py
       - src/thermodepth/params.py
       - src/thermodepth/config.py
       - src/thermodepth/fileio.py
@@ -100,6 +101,7 @@ stages:
         - src/thermodepth/losses.py
         - src/thermodepth/geometry.py
         - src/thermodepth/metrics.py
+        - src/thermodepth/metric_keys.py
         - src/thermodepth/predict.py
         - src/thermodepth/mapcache.py
         - src/thermodepth/mapping.py
@@ -155,7 +157,11 @@ stages:
         --metrics metrics/depth_${item}.json --figure docs/figures/depth_${item}.png
       deps:
         - pipeline/eval_depth.py
-        - src/thermodepth/evaluation.py
+        - src/thermodepth/evaluation/__init__.py
+        - src/thermodepth/evaluation/common.py
+        - src/thermodepth/evaluation/depth.py
+        - src/thermodepth/metric_keys.py
+        - src/thermodepth/vivid.py
         - src/thermodepth/predict.py
         - src/thermodepth/metrics.py
         - src/thermodepth/checkpoint.py
@@ -194,7 +200,11 @@ stages:
         --metrics metrics/pose_${item}.json --figure docs/figures/trajectory_${item}.png
       deps:
         - pipeline/eval_pose.py
-        - src/thermodepth/evaluation.py
+        - src/thermodepth/evaluation/__init__.py
+        - src/thermodepth/evaluation/common.py
+        - src/thermodepth/evaluation/pose.py
+        - src/thermodepth/metric_keys.py
+        - src/thermodepth/vivid.py
         - src/thermodepth/predict.py
         - src/thermodepth/metrics.py
         - src/thermodepth/checkpoint.py
@@ -226,21 +236,11 @@ stages:
 
   report:
     cmd: python pipeline/report.py metrics docs/results.md
-    deps:                     # evaluation.py holds the table layout; it imports the rest
+    deps:                     # JSON in, Markdown out: no network, geometry or torch
       - pipeline/report.py
-      - src/thermodepth/evaluation.py
-      - src/thermodepth/predict.py
-      - src/thermodepth/metrics.py
-      - src/thermodepth/checkpoint.py
-      - src/thermodepth/models.py
-      - src/thermodepth/geometry.py
-      - src/thermodepth/mapping.py
-      - src/thermodepth/tracking.py
-      - src/thermodepth/serving.py
-      - src/thermodepth/viz.py
-      - src/thermodepth/data
-      - src/thermodepth/params.py
-      - src/thermodepth/config.py
+      - src/thermodepth/report.py
+      - src/thermodepth/metric_keys.py
+      - src/thermodepth/vivid.py
       - src/thermodepth/fileio.py
       - src/thermodepth/stage.py
       - metrics/depth_indoor.json
@@ -253,20 +253,11 @@ stages:
 
   summary:
     cmd: python pipeline/summarize.py metrics metrics/summary.json metrics/timing.json
-    deps:                     # evaluation.py names the methods; it imports the rest
+    deps:
       - pipeline/summarize.py
       - src/thermodepth/summary.py
-      - src/thermodepth/evaluation.py
-      - src/thermodepth/predict.py
-      - src/thermodepth/metrics.py
-      - src/thermodepth/checkpoint.py
-      - src/thermodepth/models.py
-      - src/thermodepth/geometry.py
-      - src/thermodepth/mapping.py
-      - src/thermodepth/tracking.py
-      - src/thermodepth/serving.py
-      - src/thermodepth/viz.py
-      - src/thermodepth/data
+      - src/thermodepth/metric_keys.py
+      - src/thermodepth/vivid.py
       - src/thermodepth/params.py
       - src/thermodepth/config.py
       - src/thermodepth/fileio.py

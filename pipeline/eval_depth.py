@@ -7,7 +7,7 @@ Loads ``<checkpoint_dir>/<eval.checkpoint>.pt``, predicts depth for every frame 
 groups (``test_indoor_lit.txt``, ``test_indoor_dark.txt`` / ``test_outdoor_night.txt``), and
 writes per-group Eigen metrics (median-scaled, capped at ``eval.max_depth[scene]``) with two
 image-free baselines on the same images: constant depth and the layout prior (per-row median of
-the GT of ``train_<scene>.txt``'s sequences; see ``thermodepth.evaluation.evaluate_depth``).
+the GT of ``train_<scene>.txt``'s sequences; see ``thermodepth.evaluation.depth.evaluate_depth``).
 """
 
 from __future__ import annotations
@@ -15,8 +15,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from thermodepth.evaluation import CONSTANT, LAYOUT, OURS, evaluate_depth
+from thermodepth.evaluation.depth import evaluate_depth
 from thermodepth.fileio import check_disjoint
+from thermodepth.metric_keys import CONSTANT, LAYOUT, OURS
 from thermodepth.params import SCENE_TYPES, load_params
 from thermodepth.stage import run_stage
 

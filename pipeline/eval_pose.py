@@ -7,7 +7,7 @@ Loads ``<checkpoint_dir>/<eval.pose_checkpoint>.pt``, evaluates ``eval.pose_snip
 snippets (SfMLearner) over each of the paper's Table II sequences present in
 ``test_<scene>.txt``, with a static camera and a constant-velocity model (the mean step of
 ``train_<scene>.txt``'s GT) on the same snippets, and integrates/aligns the full trajectories (see
-``thermodepth.evaluation.evaluate_pose``).
+``thermodepth.evaluation.pose.evaluate_pose``).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from thermodepth.evaluation import evaluate_pose
+from thermodepth.evaluation.pose import evaluate_pose
 from thermodepth.fileio import check_disjoint
 from thermodepth.params import SCENE_TYPES, load_params
 from thermodepth.stage import run_stage

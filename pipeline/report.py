@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from thermodepth.evaluation import write_report
 from thermodepth.fileio import check_disjoint
+from thermodepth.report import write_report
 from thermodepth.stage import run_stage
 
 

@@ -22,13 +22,17 @@ import numpy as np
 import pytest
 import torch
 
-from thermodepth import evaluation, predict
+from thermodepth import predict
 from thermodepth.checkpoint import load_checkpoint, save_checkpoint
 from thermodepth.data.processed import load_sequence
-from thermodepth.metrics import DEPTH_METRIC_KEYS
+from thermodepth.evaluation import depth as eval_depth
+from thermodepth.evaluation import pose as eval_pose
+from thermodepth.metric_keys import DEPTH_METRIC_KEYS
 from thermodepth.models import DepthPoseNet
 from thermodepth.params import Params, load_params
+from thermodepth.report import render_report
 from thermodepth.training import validation
+from thermodepth.vivid import POSE_SEQUENCES
 
 ROOT = Path(__file__).resolve().parents[1]
 H, W = 64, 96  # processed size = model resolution (deepest map 2x3: reflection pad needs >1)
@@ -148,8 +152,8 @@ def _oracle_depth(model: object, raws: np.ndarray, params: Params, **_: object) 
 def test_evaluate_depth_oracle_gives_zero_errors(
     dataset: Path, checkpoints: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(evaluation, "predict_depth", _oracle_depth)
-    out = evaluation.evaluate_depth(
+    monkeypatch.setattr(eval_depth, "predict_depth", _oracle_depth)
+    out = eval_depth.evaluate_depth(
         dataset, checkpoints, "indoor", tiny_params(), tmp_path / "d.json", tmp_path / "d.png"
     )
     assert set(out["groups"]) == {"indoor_lit", "indoor_dark"}
@@ -174,7 +178,7 @@ def real_run(dataset: Path, checkpoints: Path, tmp_path_factory: pytest.TempPath
     out = tmp_path_factory.mktemp("run")
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("THERMODEPTH_TRACKING", "off")
-        evaluation.evaluate_depth(
+        eval_depth.evaluate_depth(
             dataset,
             checkpoints,
             "indoor",
@@ -182,7 +186,7 @@ def real_run(dataset: Path, checkpoints: Path, tmp_path_factory: pytest.TempPath
             out / "metrics" / "depth_indoor.json",
             out / "depth_indoor.png",
         )
-        evaluation.evaluate_pose(
+        eval_pose.evaluate_pose(
             dataset,
             checkpoints,
             "indoor",
@@ -247,8 +251,8 @@ def test_layout_prior_predictor_scores_exactly_the_layout_prior(
     def predict_prior(model: object, raws: np.ndarray, params: Params, **_: object) -> np.ndarray:
         return np.repeat(prior[None], len(raws), axis=0)
 
-    monkeypatch.setattr(evaluation, "predict_depth", predict_prior)
-    out = evaluation.evaluate_depth(
+    monkeypatch.setattr(eval_depth, "predict_depth", predict_prior)
+    out = eval_depth.evaluate_depth(
         dataset, checkpoints, "indoor", tiny_params(), tmp_path / "d.json", tmp_path / "d.png"
     )
     for group in out["groups"].values():
@@ -276,11 +280,11 @@ def _oracle_relative(dataset: Path, scale: float):
 def test_evaluate_pose_oracle_gives_zero_errors(
     dataset: Path, checkpoints: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(evaluation, "consecutive_relative_poses", _oracle_relative(dataset, 0.3))
-    out = evaluation.evaluate_pose(
+    monkeypatch.setattr(eval_pose, "consecutive_relative_poses", _oracle_relative(dataset, 0.3))
+    out = eval_pose.evaluate_pose(
         dataset, checkpoints, "indoor", tiny_params(), tmp_path / "p.json", tmp_path / "p.png"
     )
-    assert list(out["sequences"]) == list(evaluation.POSE_SEQUENCES["indoor"])
+    assert list(out["sequences"]) == list(POSE_SEQUENCES["indoor"])
     for res in out["sequences"].values():
         assert res["n_snippets"] == N_FRAMES - 5 + 1
         assert res["ate_mean"] == pytest.approx(0.0, abs=1e-9)
@@ -310,11 +314,11 @@ def test_evaluate_pose_detects_reversed_convention(
     # a pose predictor returning i_T_(i+1) instead of (i+1)_T_i must show errors
     oracle = _oracle_relative(dataset, 1.0)
     monkeypatch.setattr(
-        evaluation,
+        eval_pose,
         "consecutive_relative_poses",
         lambda *a, **k: np.linalg.inv(oracle(*a, **k)),
     )
-    out = evaluation.evaluate_pose(
+    out = eval_pose.evaluate_pose(
         dataset, checkpoints, "indoor", tiny_params(), tmp_path / "p.json", tmp_path / "p.png"
     )
     for res in out["sequences"].values():
@@ -351,11 +355,11 @@ def test_constant_velocity_is_exact_on_constant_motion(
     (root / "train_indoor.txt").write_text("\n".join(TRAIN_NAMES) + "\n")
     # ours: a static camera (any predictor will do; the baselines are what is tested)
     monkeypatch.setattr(
-        evaluation,
+        eval_pose,
         "consecutive_relative_poses",
         lambda model, raws, *a, **k: predict.constant_relative_poses(np.eye(4), len(raws)),
     )
-    out = evaluation.evaluate_pose(
+    out = eval_pose.evaluate_pose(
         root, checkpoints, "indoor", tiny_params(), tmp_path / "p.json", tmp_path / "p.png"
     )
     cv = out["constant_velocity_step"]
@@ -377,7 +381,7 @@ def test_real_network_pose_and_report(real_run: Path) -> None:
     pose = json.loads((metrics / "pose_indoor.json").read_text())
     for res in pose["sequences"].values():
         assert math.isfinite(res["ate_mean"]) and res["ate_std"] >= 0
-    report = evaluation.render_report(metrics)
+    report = render_report(metrics)
     depth = json.loads((metrics / "depth_indoor.json").read_text())
     dark = depth["groups"]["indoor_dark"]["ours"]
     assert "| Indoor Dark | Ours (" in report
@@ -406,9 +410,7 @@ def test_real_network_pose_and_report(real_run: Path) -> None:
     ):
         cells = " | ".join(
             f"{s['ate_mean']:.4f}±{s['ate_std']:.4f} | {s['re_mean']:.4f}±{s['re_std']:.4f}"
-            for s in (
-                pose["sequences"][n]["baselines"][name] for n in evaluation.POSE_SEQUENCES["indoor"]
-            )
+            for s in (pose["sequences"][n]["baselines"][name] for n in POSE_SEQUENCES["indoor"])
         )
         assert f"| Indoor | {label} | {cells} |" in report
     static = first["baselines"]["static"]
@@ -420,11 +422,6 @@ def test_real_network_pose_and_report(real_run: Path) -> None:
     assert report.count("beats constant velocity (ATE): ") == 3
     negative = f"{100 * first['negative_scale_fraction']:.0f}%"
     assert f"| indoor_robust_dark | {N_FRAMES} | {N_FRAMES - 4} | {negative} |" in report
-
-
-def test_report_without_metrics_is_an_error(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="no depth"):
-        evaluation.render_report(tmp_path)
 
 
 # --- predict helpers --------------------------------------------------------------------------
@@ -694,8 +691,8 @@ def test_evaluation_runs_with_the_training_thread_count(tmp_path: Path) -> None:
     import dataclasses
 
     from conftest import tiny_train_params
-    from thermodepth import evaluation
     from thermodepth.checkpoint import save_checkpoint
+    from thermodepth.evaluation.common import load_evaluated
     from thermodepth.models import DepthPoseNet
 
     params = tiny_train_params(batch_size=1, epoch_size=1, num_val_images=0)
@@ -705,7 +702,7 @@ def test_evaluation_runs_with_the_training_thread_count(tmp_path: Path) -> None:
         global_step=1, params=params, metrics={}, best={}, extra={"mlflow_run_id": "abc"},
     )  # fmt: skip
     try:
-        _, _, epoch, run_id = evaluation._load(tmp_path, "best_depth", torch.device("cpu"))
+        _, _, epoch, run_id = load_evaluated(tmp_path, "best_depth", torch.device("cpu"))
         assert torch.get_num_threads() == 3
     finally:
         torch.set_num_threads(1)

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from conftest import default_K, fixture_poses, make_raw_vivid
+from thermodepth import vivid
 from thermodepth.data import layout, splits
 from thermodepth.data.extract import extract, read_frame_list, select_frames
 from thermodepth.data.files import read_calibration_K
@@ -194,7 +195,7 @@ def test_sequence_with_too_few_kept_frames_is_skipped(tmp_path: Path, caplog) ->
 
 # --- splits and protocols ---------------------------------------------------------------------
 
-ALL_VIVID = [n for s in splits.SCENES for n in (*splits.TRAIN[s], *splits.TEST[s])]
+ALL_VIVID = [n for s in vivid.SCENES for n in (*vivid.TRAIN[s], *vivid.TEST[s])]
 
 
 def test_plan_default_protocol_uses_val_sequences() -> None:
@@ -202,7 +203,7 @@ def test_plan_default_protocol_uses_val_sequences() -> None:
     plan, warns = splits.plan_splits(present, "default")
     assert plan["indoor"].val == ["indoor_val1", "indoor_val2", "indoor_val10"]
     assert plan["outdoor"].val == ["outdoor_val1"]
-    assert plan["indoor"].train == list(splits.TRAIN["indoor"])
+    assert plan["indoor"].train == list(vivid.TRAIN["indoor"])
     assert plan["outdoor"].test == ["outdoor_robust_night1", "outdoor_robust_night2"]
     assert not warns
     for s in plan.values():  # checkpoints are never chosen on test data
@@ -230,8 +231,8 @@ def test_plan_paper_protocol_is_upstreams() -> None:
     plan, _ = splits.plan_splits([*ALL_VIVID, "indoor_val1", "outdoor_val1"], "paper")
     assert plan["indoor"].val == ["indoor_robust_dark", "indoor_aggresive_local"]
     assert plan["outdoor"].val == ["outdoor_robust_night1"]
-    assert plan["indoor"].train == list(splits.TRAIN["indoor"])
-    assert plan["indoor"].test == list(splits.TEST["indoor"])
+    assert plan["indoor"].train == list(vivid.TRAIN["indoor"])
+    assert plan["indoor"].test == list(vivid.TEST["indoor"])
     with pytest.raises(ValueError, match="paper"):
         splits.plan_splits(["outdoor_robust_day1", "outdoor_robust_night2"], "paper")
 
@@ -250,7 +251,7 @@ def test_plan_table1_groups() -> None:
         "outdoor_robust_night2",
     ]
     plan, _ = splits.plan_splits(ALL_VIVID, "default", well_lit=True)
-    assert plan["indoor"].groups["indoor_lit"] == ["indoor_aggresive_local", splits.WELL_LIT_SEQ]
+    assert plan["indoor"].groups["indoor_lit"] == ["indoor_aggresive_local", vivid.WELL_LIT_SEQ]
     assert "indoor_robust_varying" in plan["indoor"].test  # the full sequence stays in test_indoor
 
 
@@ -292,13 +293,13 @@ def test_well_lit_subset_sequence(tmp_path: Path) -> None:
     assert read_frame_list(lit)[:2] == ["000002", "000003"]
     out = tmp_path / "p"
     extract(raw, out, params(raw, well_lit_frames=str(lit)))
-    sub = load_sequence(out, splits.WELL_LIT_SEQ)
+    sub = load_sequence(out, vivid.WELL_LIT_SEQ)
     full = load_sequence(out, "indoor_robust_varying")
     assert full.stems == ["000002", "000004", "000006", "000008", "000010"]
     assert sub.stems == ["000002", "000004", "000006", "000010"]  # listed ∩ kept
     np.testing.assert_allclose(sub.poses, full.poses[[0, 1, 2, 4]])
     np.testing.assert_array_equal(sub.read_thermal(3), full.read_thermal(4))
-    assert layout.read_split(out, "test", "indoor_lit") == [splits.WELL_LIT_SEQ]
+    assert layout.read_split(out, "test", "indoor_lit") == [vivid.WELL_LIT_SEQ]
     assert "indoor_robust_varying" in layout.read_split(out, "test", "indoor")
     lit.write_text("2\n99\n")
     with pytest.raises(ValueError, match=r"well_lit.txt.*000099"):
@@ -506,18 +507,18 @@ def test_upstream_well_lit_folder_is_recognized(tmp_path: Path) -> None:
     raw = make_raw_vivid(tmp_path / "raw", sequences=names, n_frames=4)
     first = tmp_path / "first"
     extract(raw, first, params(raw))
-    os.rename(first / "indoor_robust_varying", first / splits.UPSTREAM_WELL_LIT_SEQ)
+    os.rename(first / "indoor_robust_varying", first / vivid.UPSTREAM_WELL_LIT_SEQ)
     extract(raw, tmp_path / "tmp", params(raw))  # regenerate the full varying sequence
     os.rename(tmp_path / "tmp" / "indoor_robust_varying", first / "indoor_robust_varying")
     out = tmp_path / "second"
     extract(first, out, params(first))
-    assert layout.read_split(out, "test", "indoor_lit") == [splits.WELL_LIT_SEQ]
-    assert len(load_sequence(out, splits.WELL_LIT_SEQ)) == 4
+    assert layout.read_split(out, "test", "indoor_lit") == [vivid.WELL_LIT_SEQ]
+    assert len(load_sequence(out, vivid.WELL_LIT_SEQ)) == 4
     # Our own output passed through again keeps its subset (our name this time).
     third = tmp_path / "third"
     extract(out, third, params(out))
-    assert layout.read_split(third, "test", "indoor_lit") == [splits.WELL_LIT_SEQ]
-    assert not (third / splits.UPSTREAM_WELL_LIT_SEQ).exists()
+    assert layout.read_split(third, "test", "indoor_lit") == [vivid.WELL_LIT_SEQ]
+    assert not (third / vivid.UPSTREAM_WELL_LIT_SEQ).exists()
 
 
 # --- the stage entry point --------------------------------------------------------------------

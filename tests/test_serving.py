@@ -171,15 +171,17 @@ def test_eval_runs_nest_under_the_training_run(
     """An eval stage's MLflow run names the training run of its checkpoint (tag and parent)."""
     from mlflow.tracking import MlflowClient
 
-    from thermodepth import evaluation
+    from thermodepth.evaluation.common import run_params
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", store["uri"])
     monkeypatch.setenv("DVC_ROOT", str(store["root"]))
     params = tiny_train_params(batch_size=1, epoch_size=1, num_val_images=0)
     out = {"checkpoint": "best_depth", "epoch": 1, "method": {}}
-    evaluation._log(SCENE, "eval_depth", params, out, {"m": 1.0}, [], store["run_id"])
+    logged = run_params(params, out)
+    tracking.log_eval_run(SCENE, "eval_depth", logged, {"m": 1.0}, [], store["run_id"])
     client = MlflowClient(tracking_uri=store["uri"])
     exp = client.get_experiment_by_name(f"train_{SCENE}")
     (child,) = client.search_runs([exp.experiment_id], "tags.stage = 'eval_depth'")
+    assert child.data.params["checkpoint.name"] == "best_depth"
     assert child.data.tags[tracking.TAG_TRAIN_RUN] == store["run_id"]
     assert child.data.tags[tracking.TAG_PARENT_RUN] == store["run_id"]

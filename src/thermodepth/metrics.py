@@ -42,8 +42,7 @@ from typing import NamedTuple, Protocol
 import cv2
 import numpy as np
 
-DEPTH_METRIC_KEYS: tuple[str, ...] = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
-"""Eigen metrics in the paper's Table I column order (errors, then accuracies)."""
+from thermodepth.metric_keys import DEPTH_METRIC_KEYS
 
 
 class NoValidPixelsError(ValueError):

@@ -26,11 +26,9 @@ from tqdm import tqdm
 
 from thermodepth.data.preprocess import raw_to_input, resize_thermal
 from thermodepth.geometry import pose_vec2mat
+from thermodepth.metric_keys import CONSTANT_VELOCITY, STATIC
 from thermodepth.metrics import mean_rigid_motion
 from thermodepth.params import InputNormalization
-
-POSE_BASELINES: tuple[str, ...] = ("static", "constant_velocity")
-"""The pose baselines of :func:`pose_baseline_steps`, in report order."""
 
 
 def resolve_device(name: str) -> torch.device:
@@ -258,7 +256,7 @@ def pose_baseline_steps(train_poses: list[np.ndarray]) -> dict[str, np.ndarray]:
     steps = [gt_relative_poses(p) for p in train_poses if len(p) >= 2]
     if not steps:
         raise ValueError("pose baselines: no training sequence with >= 2 frames")
-    return {"static": np.eye(4), "constant_velocity": mean_rigid_motion(np.concatenate(steps))}
+    return {STATIC: np.eye(4), CONSTANT_VELOCITY: mean_rigid_motion(np.concatenate(steps))}
 
 
 def constant_relative_poses(step: np.ndarray, num_frames: int) -> np.ndarray:

@@ -25,7 +25,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from thermodepth.evaluation import CONSTANT, LAYOUT, OURS
+from thermodepth.metric_keys import CONSTANT, CONSTANT_VELOCITY, LAYOUT, OURS, STATIC
+from thermodepth.vivid import GROUP_LABELS
 
 DEPTH_FIELDS: tuple[tuple[str, str, str], ...] = (
     # (summary suffix, method in depth_<scene>.json, Eigen metric)
@@ -39,8 +40,8 @@ POSE_FIELDS: tuple[tuple[str, str | None, str], ...] = (
     # (summary suffix, baseline in pose_<scene>.json or None for the model, metric)
     ("ate", None, "ate_mean"),
     ("re", None, "re_mean"),
-    ("static_ate", "static", "ate_mean"),
-    ("cv_ate", "constant_velocity", "ate_mean"),
+    ("static_ate", STATIC, "ate_mean"),
+    ("cv_ate", CONSTANT_VELOCITY, "ate_mean"),
 )
 
 
@@ -107,11 +108,6 @@ def summarize_timing(metrics_dir: str | Path, scenes: tuple[str, ...]) -> dict[s
 
 README_START = "<!-- results table: written by `python pipeline/summarize.py --readme-table` -->"
 README_END = "<!-- end of results table -->"
-_GROUP_LABELS = {
-    "indoor_lit": "Indoor well-lit",
-    "indoor_dark": "Indoor dark",
-    "outdoor_night": "Outdoor night",
-}
 
 
 def readme_table(summary: dict[str, float]) -> str:
@@ -122,7 +118,7 @@ def readme_table(summary: dict[str, float]) -> str:
         "| δ<1.25 layout prior |",
         "|---|---|---|---|---|---|",
     ]
-    for group, label in _GROUP_LABELS.items():
+    for group, label in GROUP_LABELS.items():
         if f"{group}_abs_rel" not in summary:
             continue
         v = {k: summary[f"{group}_{k}"] for k in ("abs_rel", "prior_abs_rel", "constant_abs_rel")}

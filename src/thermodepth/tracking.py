@@ -520,3 +520,40 @@ def start_run(
         raise
     finally:
         run.end(status)
+
+
+def scene_experiment(scene: str) -> str:
+    """The MLflow experiment of a scene type's runs: ``train_<scene>``.
+
+    The training run and the eval runs of its checkpoints share it, so that a checkpoint's
+    training curve and its test metrics are compared side by side.
+    """
+    return f"train_{scene}"
+
+
+def log_eval_run(
+    scene: str,
+    stage: str,
+    params: Mapping[str, Any],
+    metrics: Mapping[str, float],
+    files: list[Path],
+    train_run_id: str | None,
+    project_root: str | Path | None = None,
+) -> None:
+    """One eval stage's MLflow run (best-effort, as :func:`start_run`).
+
+    Run ``<stage>_<scene>`` in :func:`scene_experiment`, tagged with the stage and the hash of its
+    dvc.lock deps, logging ``params`` (nested dicts become dotted keys), ``metrics`` and
+    ``files`` as artifacts. ``train_run_id``: the training run that wrote the evaluated
+    checkpoint (stored in it; None: untracked); the eval run is tagged with it and nested under
+    it, so the UI shows which training produced which test numbers.
+    """
+    root = Path(project_root).resolve() if project_root is not None else find_project_root()
+    tags = {"stage": stage, "dvc.lock": dvc_lock_hash(root, f"{stage}@{scene}")}
+    if train_run_id:
+        tags.update({TAG_TRAIN_RUN: train_run_id, TAG_PARENT_RUN: train_run_id})
+    with start_run(scene_experiment(scene), f"{stage}_{scene}", root, tags=tags) as run:
+        run.log_params(params)
+        run.log_metrics(metrics)
+        for path in files:
+            run.log_artifact(path)

@@ -31,6 +31,7 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
+from thermodepth import vivid
 from thermodepth.config import to_dict
 from thermodepth.data import layout, processed, raw, splits
 from thermodepth.data.files import (
@@ -271,23 +272,23 @@ def _well_lit_source(
     From the ``extract.well_lit_frames`` list (cut from the varying sequence), else — processed
     roots only — the subset already there (ours, or upstream's ``..._well_lit`` folder).
     """
-    if splits.VARYING_SEQ not in names:
+    if vivid.VARYING_SEQ not in names:
         if params.well_lit_frames is not None:
-            _warn(f"{params.well_lit_frames}: {splits.VARYING_SEQ} not found, no subset", warns)
+            _warn(f"{params.well_lit_frames}: {vivid.VARYING_SEQ} not found, no subset", warns)
         return None, None
     if params.well_lit_frames is not None:
         stems = frozenset(read_frame_list(params.well_lit_frames))
         thermal = layout.RAW_THERMAL_DIR if source == "raw" else Path(layout.PROC_THERMAL_DIR)
-        src_dir = root / splits.VARYING_SEQ / thermal
+        src_dir = root / vivid.VARYING_SEQ / thermal
         unknown = sorted(stems - {p.stem for p in layout.sorted_frames(src_dir, ".png")})
         if unknown:
             raise ValueError(
                 f"{params.well_lit_frames}: {len(unknown)} listed frames are not frames of "
                 f"{src_dir} (first: {unknown[0]})"
             )
-        return splits.VARYING_SEQ, stems
+        return vivid.VARYING_SEQ, stems
     if source == "processed":
-        for candidate in (splits.WELL_LIT_SEQ, splits.UPSTREAM_WELL_LIT_SEQ):
+        for candidate in (vivid.WELL_LIT_SEQ, vivid.UPSTREAM_WELL_LIT_SEQ):
             if candidate in names:
                 return candidate, None
     return None, None
@@ -336,7 +337,7 @@ def extract(raw_root: str | Path, out_dir: str | Path, params: ExtractParams) ->
     size = (params.height, params.width)
     source, names = _discover(root)
     warns: list[str] = []
-    subsets = (splits.WELL_LIT_SEQ, splits.UPSTREAM_WELL_LIT_SEQ)
+    subsets = (vivid.WELL_LIT_SEQ, vivid.UPSTREAM_WELL_LIT_SEQ)
     for name in names:
         if not splits.known_sequence(name) and not (source == "processed" and name in subsets):
             _warn(f"{root / name}: not a ViViD sequence name, ignored", warns)
@@ -357,10 +358,10 @@ def extract(raw_root: str | Path, out_dir: str | Path, params: ExtractParams) ->
         min_speed=params.min_speed,
         K=K,
     )
-    wanted = [n for s in plan.values() for n in s.sequences() if n != splits.WELL_LIT_SEQ]
+    wanted = [n for s in plan.values() for n in s.sequences() if n != vivid.WELL_LIT_SEQ]
     jobs = [job(name=n, out_name=n) for n in wanted]
     if lit_source is not None:
-        jobs.append(job(name=lit_source, out_name=splits.WELL_LIT_SEQ, only_stems=lit_stems))
+        jobs.append(job(name=lit_source, out_name=vivid.WELL_LIT_SEQ, only_stems=lit_stems))
 
     with atomic_dir(out, WRITER) as tmp:
         results = run_jobs(

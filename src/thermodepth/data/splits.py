@@ -1,17 +1,14 @@
-"""ViViD sequence lists and the train/val/test protocols (which sequence goes in which split).
+"""The train/val/test protocols: which sequence goes in which split file.
 
-The sequence names and the train/test partition are upstream's (ThermalMonoDepth's
-``VIVID_raw_loader``; the paper, Sec. VI-A: 5 indoor + 2 outdoor training sequences, the rest
-test). Upstream's validation lists are *test* sequences, so its best checkpoint is chosen on test
-data; that is kept as the explicit ``paper`` protocol. The ``default`` protocol validates on
-sequences that are never tested on:
+The sequence names, the train/test partition and the test groups are ViViD's
+(:mod:`thermodepth.vivid`). Upstream's validation lists are *test* sequences, so its best
+checkpoint is chosen on test data; that is kept as the explicit ``paper`` protocol. The
+``default`` protocol validates on sequences that are never tested on:
 
 * the validation-only sequences ``<scene>_val1, <scene>_val2, ...`` where present (the synthetic
   source provides them);
 * otherwise (the real ViViD has none) one training sequence per scene type is held out
-  (:data:`DEFAULT_HOLDOUT`): ``indoor_robust_local`` (its motion profile stays represented in
-  training by ``indoor_robust_global``) and ``outdoor_robust_day2`` (leaving ``day1`` to train on;
-  outdoor has only two training sequences). If that sequence is absent, the last present
+  (:data:`thermodepth.vivid.DEFAULT_HOLDOUT`). If that sequence is absent, the last present
   training sequence of the scene is held out instead.
 
 Table I of the paper reports indoor well-lit, indoor dark and outdoor night separately; those
@@ -24,55 +21,16 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
-SCENES: tuple[str, ...] = ("indoor", "outdoor")
-
-TRAIN: dict[str, tuple[str, ...]] = {
-    "indoor": (
-        "indoor_aggresive_global",
-        "indoor_unstable_local",
-        "indoor_robust_global",
-        "indoor_robust_local",
-        "indoor_unstable_global",
-    ),
-    "outdoor": ("outdoor_robust_day1", "outdoor_robust_day2"),
-}
-TEST: dict[str, tuple[str, ...]] = {
-    "indoor": (
-        "indoor_robust_dark",
-        "indoor_robust_varying",
-        "indoor_aggresive_dark",
-        "indoor_unstable_dark",
-        "indoor_aggresive_local",
-    ),
-    "outdoor": ("outdoor_robust_night1", "outdoor_robust_night2"),
-}
-# Upstream's validation lists (test sequences!), used by the ``paper`` protocol only.
-PAPER_VAL: dict[str, tuple[str, ...]] = {
-    "indoor": ("indoor_robust_dark", "indoor_aggresive_local"),
-    "outdoor": ("outdoor_robust_night1",),
-}
-# Held-out training sequence of the ``default`` protocol when no ``<scene>_val*`` exists.
-DEFAULT_HOLDOUT: dict[str, str] = {
-    "indoor": "indoor_robust_local",
-    "outdoor": "outdoor_robust_day2",
-}
-
-# The varying-illumination sequence and its well-lit subset (written when a frame list is given).
-VARYING_SEQ = "indoor_robust_varying"
-WELL_LIT_SEQ = "indoor_robust_varying_lit"
-# The name upstream's preparation script gives the same subset (official processed ViViD).
-UPSTREAM_WELL_LIT_SEQ = "indoor_robust_varying_well_lit"
-
-# Table I groups: group name → (scene, test sequences). Indoor lit = the test sequences without
-# "dark" (the well-lit subset replaces the full varying sequence when it exists).
-TEST_GROUPS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "indoor_lit": ("indoor", ("indoor_aggresive_local", VARYING_SEQ)),
-    "indoor_dark": (
-        "indoor",
-        ("indoor_robust_dark", "indoor_unstable_dark", "indoor_aggresive_dark"),
-    ),
-    "outdoor_night": ("outdoor", ("outdoor_robust_night1", "outdoor_robust_night2")),
-}
+from thermodepth.vivid import (
+    DEFAULT_HOLDOUT,
+    PAPER_VAL,
+    SCENES,
+    TEST,
+    TEST_GROUPS,
+    TRAIN,
+    VARYING_SEQ,
+    WELL_LIT_SEQ,
+)
 
 PROTOCOLS: tuple[str, ...] = ("default", "paper")
 

@@ -21,11 +21,11 @@ import numpy as np
 from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
-from thermodepth.data.splits import TEST, TRAIN
 from thermodepth.params import SynthParams
 from thermodepth.synth.render import SequenceData, plan_sequence, render_sequence
 from thermodepth.synth.scenes import FIRST_BOX_ID, Scene
 from thermodepth.synth.sequences import default_sequence_names, parse_sequence
+from thermodepth.vivid import TEST, TRAIN
 from thermodepth.viz import save_figure
 
 # Rows of the figure: (sequence, what it shows).

@@ -21,7 +21,7 @@ import hashlib
 import re
 from dataclasses import dataclass
 
-from thermodepth.data.splits import TEST, TRAIN
+from thermodepth.vivid import TEST, TRAIN
 
 MOTIONS: tuple[str, ...] = ("robust", "unstable", "aggresive")
 INDOOR_CONDITIONS: tuple[str, ...] = ("global", "local", "dark", "varying")

@@ -375,7 +375,10 @@ def train(
         tags["dvc.lock.deps_sha256_previous_run"] = lock_hash
     started = time.monotonic()
     with tracking.start_run(
-        experiment=f"train_{scene}", run_name="train", project_root=root, tags=tags
+        experiment=tracking.scene_experiment(scene),
+        run_name="train",
+        project_root=root,
+        tags=tags,
     ) as run:
         # lineage: every checkpoint names the run that wrote it; eval runs link to it
         fingerprints["mlflow_run_id"] = run.run_id

@@ -27,6 +27,7 @@ import torch
 
 from thermodepth.data.processed import ProcessedSequence
 from thermodepth.mapcache import MappingCache
+from thermodepth.metric_keys import POSE_BASELINES
 from thermodepth.metrics import (
     NoValidPixelsError,
     depth_errors,
@@ -36,7 +37,6 @@ from thermodepth.metrics import (
 )
 from thermodepth.params import Params
 from thermodepth.predict import (
-    POSE_BASELINES,
     consecutive_relative_poses,
     constant_relative_poses,
     pose_baseline_steps,

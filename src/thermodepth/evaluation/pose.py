@@ -1,0 +1,161 @@
+"""Body of the ``eval_pose`` stage (the paper's Table II).
+
+5-frame snippets (stride 1, SfMLearner) over each of the paper's pose sequences
+(:data:`thermodepth.vivid.POSE_SEQUENCES`), ATE/RE mean ± std and the share of snippets whose
+least-squares ATE scale is negative (their ATE was bought by flipping the prediction); the same
+for a static camera and a constant-velocity model (the training split's mean step,
+:func:`thermodepth.predict.pose_baseline_steps`) on the same snippets; the full trajectory
+integrated from consecutive relative poses and aligned to GT by scale and by Umeyama Sim(3),
+plotted.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from thermodepth import tracking
+from thermodepth.config import flatten
+from thermodepth.data.layout import read_split
+from thermodepth.data.processed import ProcessedSequence, load_sequence, load_split
+from thermodepth.evaluation.common import load_evaluated, method_info, run_params
+from thermodepth.fileio import write_json
+from thermodepth.metric_keys import CONSTANT_VELOCITY
+from thermodepth.metrics import align_trajectory, rotation_angle, snippet_summary
+from thermodepth.params import Params
+from thermodepth.predict import (
+    chain_relative_poses,
+    consecutive_relative_poses,
+    constant_relative_poses,
+    pose_baseline_steps,
+    poses_relative_to_first,
+    resolve_device,
+    snippet_pairs,
+)
+from thermodepth.vivid import POSE_LABELS, POSE_SEQUENCES
+from thermodepth.viz import TrajectoryPanel, save_trajectory_figure
+
+
+def _sequence_pose(
+    model: Any,
+    seq: ProcessedSequence,
+    model_params: Params,
+    snippet: int,
+    batch_size: int,
+    baseline_steps: dict[str, np.ndarray],
+) -> tuple[dict[str, Any], TrajectoryPanel]:
+    """Snippet ATE/RE (ours and the baselines') and full-trajectory errors of one sequence."""
+    raws = seq.thermal_stack()
+    relative = consecutive_relative_poses(model, raws, model_params, batch_size, progress=True)
+    ours = snippet_summary(snippet_pairs(seq.poses, relative, snippet))
+    baselines = {
+        name: snippet_summary(
+            snippet_pairs(seq.poses, constant_relative_poses(step, len(seq)), snippet)
+        )
+        for name, step in baseline_steps.items()
+    }
+    gt_xyz = poses_relative_to_first(seq.poses)[:, :, 3]
+    pred_xyz = chain_relative_poses(relative)[:, :3, 3]
+    aligned_scale, rmse_scale = align_trajectory(gt_xyz, pred_xyz, "scale")
+    aligned_sim3, rmse_sim3 = align_trajectory(gt_xyz, pred_xyz, "sim3")
+    result = {
+        "label": POSE_LABELS.get(seq.name, seq.name),
+        "n_frames": len(seq),
+        # n_snippets, ate/re mean and (population, as upstream's errors.std(0)) std,
+        # ate_nonneg_mean, negative_scale_fraction
+        **ours,
+        "baselines": baselines,
+        "trajectory_rmse_scale": rmse_scale,
+        "trajectory_rmse_sim3": rmse_sim3,
+        "trajectory_length": float(np.sum(np.linalg.norm(np.diff(gt_xyz, axis=0), axis=1))),
+    }
+    panel = TrajectoryPanel(seq.name, gt_xyz, {"scale": aligned_scale, "sim3": aligned_sim3})
+    return result, panel
+
+
+def evaluate_pose(
+    processed_root: str | Path,
+    checkpoint_dir: str | Path,
+    scene: str,
+    params: Params,
+    metrics_path: str | Path,
+    figure_path: str | Path,
+) -> dict[str, Any]:
+    """Stage ``eval_pose@<scene>``: Table II metrics JSON and the trajectory figure.
+
+    Returns the metrics dict written to ``metrics_path``::
+
+        {"scene", "checkpoint", "epoch", "method", "snippet",
+         "constant_velocity_step": {"matrix", "translation_norm", "rotation_angle",
+                                    "train_sequences"},
+         "sequences": {"<seq>": {"label", "n_frames", "n_snippets", "ate_mean", "ate_std",
+                                 "re_mean", "re_std", "ate_nonneg_mean",
+                                 "negative_scale_fraction",
+                                 "baselines": {"static": {n_snippets, ate_mean, ..., re_mean,
+                                                          ...},
+                                               "constant_velocity": {...}},
+                                 "trajectory_rmse_scale", "trajectory_rmse_sim3",
+                                 "trajectory_length"}}}
+
+    The constant-velocity step is the mean consecutive-frame GT motion of
+    ``<processed_root>/train_<scene>.txt``'s sequences.
+    """
+    root = Path(processed_root)
+    if scene not in POSE_SEQUENCES:
+        raise ValueError(f"eval_pose: unknown scene type {scene!r}")
+    tested = set(read_split(root, "test", scene))
+    names = [n for n in POSE_SEQUENCES[scene] if n in tested]
+    if not names:
+        raise ValueError(
+            f"{root}: none of Table II's {scene} sequences ({', '.join(POSE_SEQUENCES[scene])}) "
+            f"is in test_{scene}.txt"
+        )
+    snippet = params.eval.pose_snippet
+    device = resolve_device(params.eval.device)
+    model, model_params, epoch, train_run = load_evaluated(
+        checkpoint_dir, params.eval.pose_checkpoint, device
+    )
+    train_seqs = load_split(root, "train", scene)
+    steps = pose_baseline_steps([s.poses for s in train_seqs])
+    velocity = steps[CONSTANT_VELOCITY]
+    out: dict[str, Any] = {
+        "scene": scene,
+        "checkpoint": params.eval.pose_checkpoint,
+        "epoch": epoch,
+        "method": method_info(model_params),
+        "snippet": snippet,
+        "constant_velocity_step": {  # (i+1)_T_i, the convention of the network's output
+            "matrix": velocity.tolist(),
+            "translation_norm": float(np.linalg.norm(velocity[:3, 3])),
+            "rotation_angle": rotation_angle(velocity[:3, :3]),
+            "train_sequences": [s.name for s in train_seqs],
+        },
+        "sequences": {},
+    }
+    panels = []
+    for name in tqdm(names, desc=f"eval_pose {scene}", unit="seq"):
+        seq = load_sequence(root, name)
+        if len(seq) < snippet:
+            raise ValueError(
+                f"{seq.path}: {len(seq)} frames, fewer than one {snippet}-frame snippet"
+            )
+        result, panel = _sequence_pose(
+            model, seq, model_params, snippet, params.eval.batch_size, steps
+        )
+        out["sequences"][name] = result
+        panels.append(panel)
+    write_json(metrics_path, out)
+    title = f"{scene}: trajectories, GT vs. prediction aligned by scale / Sim(3)"
+    figure = save_trajectory_figure(panels, figure_path, title)
+    flat = {
+        f"test.{name}.{k}": float(v)
+        for name, res in out["sequences"].items()
+        for k, v in flatten(res).items()
+        if k != "label"
+    }
+    files = [Path(metrics_path), figure]
+    tracking.log_eval_run(scene, "eval_pose", run_params(params, out), flat, files, train_run)
+    return out

@@ -1,0 +1,29 @@
+"""The vocabulary of the evaluation metrics files: method names and metric names.
+
+``metrics/depth_<scene>.json`` and ``metrics/pose_<scene>.json`` are written by
+:mod:`thermodepth.evaluation` and read by :mod:`thermodepth.report` and
+:mod:`thermodepth.summary`; training validation (:mod:`thermodepth.training.validation`) scores
+the same baselines. The keys live here, in a module that imports nothing, so that the readers do
+not depend on the network, the geometry or torch.
+"""
+
+from __future__ import annotations
+
+DEPTH_METRIC_KEYS: tuple[str, ...] = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+"""Eigen metrics in the paper's Table I column order (errors, then accuracies)."""
+
+OURS = "ours"
+"""The evaluated network's results (``groups.<group>.ours``)."""
+CONSTANT = "constant_depth"
+"""Depth baseline: one depth everywhere (after median scaling: the image's median GT depth)."""
+LAYOUT = "layout_prior"
+"""Depth baseline: the per-row median of the training split's GT depth."""
+DEPTH_BASELINES: tuple[str, ...] = (LAYOUT, CONSTANT)
+"""Image-free depth baselines of each group (``groups.<group>.<name>``), in report order."""
+
+STATIC = "static"
+"""Pose baseline: the identity relative pose (a camera that never moves)."""
+CONSTANT_VELOCITY = "constant_velocity"
+"""Pose baseline: every step the training split's mean consecutive-frame motion."""
+POSE_BASELINES: tuple[str, ...] = (STATIC, CONSTANT_VELOCITY)
+"""The pose baselines (``sequences.<seq>.baselines.<name>``), in report order."""
