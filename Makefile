@@ -45,7 +45,7 @@ $(STAMP): requirements.lock pyproject.toml
 	@touch $@
 
 # params.yaml is checked by our bounded loader first (one error line): DVC's own YAML parser has
-# no bound on alias expansion, so an alias bomb in params.yaml would hang `dvc` itself (issue 12).
+# no bound on alias expansion, so an alias bomb in params.yaml would hang `dvc` itself.
 repro: $(STAMP)
 	@$(BIN)/python -c 'from thermodepth.params import load_params; from thermodepth.stage import run_stage; run_stage(lambda: load_params("params.yaml"))'
 	$(BIN)/dvc repro

@@ -1,9 +1,8 @@
-"""Issue 12: nothing a user owns is ever destroyed, and every bad input is one clear line.
+"""Hardening: nothing a user owns is ever destroyed, and every bad input is one clear line.
 
-One test (or parametrized family) per case of the issue, each marked with its class —
-``data_loss``, ``injection``, ``silent``, ``traceback``, ``resource`` — and named after it;
-the "smaller" items carry the class they belong to. Every test here fails on the code before
-the issue's fixes. The generated corrupted-input sweep is ``test_hardening_fuzz.py``.
+One test (or parametrized family) per failure case, each marked with its class —
+``data_loss``, ``injection``, ``silent``, ``traceback``, ``resource`` (pyproject.toml's
+markers) — and named after it. Every test here failed on the code before its fix. The generated corrupted-input sweep is ``test_hardening_fuzz.py``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Issue 12, "Done when": every stage and ``thermodepth infer`` over generated corrupted inputs.
+"""Hardening sweep: every stage and ``thermodepth infer`` over generated corrupted inputs.
 
 Each variant copies small valid fixtures (a raw ViViD root, its processed root, a folder of raw
 frames, checkpoints) into a fresh folder, corrupts one thing — a file, a params key, an output

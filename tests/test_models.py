@@ -256,7 +256,8 @@ def _count(module: nn.Module | None) -> int:
 @pytest.mark.parametrize(
     ("pose_net", "decoder", "pose_encoder"),
     [
-        # the totals quoted in issue 11 for ours and for upstream's DispPoseResNet pose decoder
+        # the parameter totals of each pose network variant (squeeze_each: the count of
+        # upstream's DispPoseResNet pose decoder)
         ("squeeze_each", 1_902_854, 0),
         ("concat_squeeze", 1_444_102, 0),
         ("separate_encoder", 1_313_030, 11_173_376),

@@ -276,7 +276,7 @@ def _group_motion(poses: np.ndarray, interval: int) -> tuple[np.ndarray, np.ndar
 
 
 def test_default_group_motion_fits_the_photometric_basin() -> None:
-    """The default data must be learnable (issue #6): between a target and its references
+    """The default data must be learnable: between a target and its references
     (mapping.interval apart after extraction) the motion stays small enough for the photometric
     loss to find it, and the translation big enough to carry parallax. With the first default
     (10 fps, faster yaw: aggresive median 34 deg per group) training stayed at the constant

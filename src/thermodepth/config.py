@@ -1,8 +1,8 @@
 """Strict conversion of YAML mappings into typed, frozen dataclasses.
 
 Every stage reads its hyperparameters through :func:`from_mapping`, so that a typo in
-``params.yaml`` is an error instead of a silently ignored key (style.md: "config loaders that
-silently drop unknown keys" are a habit to leave behind).
+``params.yaml`` is an error instead of a silently ignored key (a loader that drops unknown keys
+runs a typo'd experiment with the default value and says nothing).
 
 Supported field types: ``bool``, ``int``, ``float`` (ints are accepted), ``str``, ``X | None``,
 ``Literal[...]``, ``list[X]``, ``tuple[X, ...]``, ``dict[str, X]`` and nested dataclasses.

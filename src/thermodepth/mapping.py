@@ -234,7 +234,7 @@ def _enhance_uint8(images: np.ndarray, clip_limit: float, tile_grid: int) -> np.
 
 def _check_tiles(shape: tuple[int, ...], tile_grid: int) -> None:
     # Every CLAHE tile must hold at least one pixel row and column; past that OpenCV pads the
-    # image up to the grid and a grid of 1000 on 256x320 runs for minutes (issue 12).
+    # image up to the grid and a grid of 1000 on 256x320 runs for minutes.
     if tile_grid > min(shape):
         raise ValueError(
             f"tile_grid {tile_grid} is larger than the {shape[0]}x{shape[1]} frame: CLAHE tiles "

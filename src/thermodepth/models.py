@@ -1,4 +1,4 @@
-"""Depth and pose networks (paper Sec. V-A) and the pose-network variants compared in issue 11.
+"""Depth and pose networks (paper Sec. V-A) and the pose-network variants (``model.pose_net``).
 
 A ResNet18 (or ResNet50) encoder modified for one input channel feeds Monodepth2's depth decoder.
 The pose network is selected by ``model.pose_net`` (:data:`POSE_NETS`):

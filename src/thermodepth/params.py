@@ -30,7 +30,7 @@ MAX_SEED = 2**32 - 1
 # 2 px wide for the decoder's reflection padding, so 33 px, rounded up to a multiple of 8.
 MIN_NETWORK_SIZE = 40
 # CLAHE tiles (mapping.tile_grid per side) must hold pixels; OpenCV pads the image up to the
-# grid, so a grid of 1000 on 256x320 takes minutes (issue 12). Upstream and paper: 8.
+# grid, so a grid of 1000 on 256x320 takes minutes. Upstream and paper: 8.
 MAX_TILE_GRID = 64
 # TCTR histogram bins: more bins than 16-bit raw levels add time and nothing else.
 MAX_N_BINS = 2**16

@@ -329,7 +329,7 @@ def extract(raw_root: str | Path, out_dir: str | Path, params: ExtractParams) ->
         check_disjoint([out], [root, params.well_lit_frames])
     except ValueError as err:
         # A processed root is accepted as input, but never the stage's own output: DVC removes
-        # a stage's outputs before running it, so the input would be gone (issue 12).
+        # a stage's outputs before running it, so the input would be gone.
         raise ValueError(
             f"{err} (extract.raw_root may be an already-processed root, but not this output or "
             "a folder around or inside it)"

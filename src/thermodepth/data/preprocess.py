@@ -37,8 +37,8 @@ def raw_to_input(
     """Network input from raw counts ``[..., H, W]`` as float32, frame by frame.
 
     * ``fixed`` (the paper and the official code): ``(raw / 2**14 - mean) / std`` — one
-      mean/std for the one channel (upstream applied a 3-channel Normalize to one channel, see
-      style.md). On raw thermal this leaves the scene's texture (tenths of a kelvin, a few
+      mean/std for the one channel (upstream's ``Normalize`` carries three channels' mean/std
+      for the one thermal channel; only the first of each is used). On raw thermal this leaves the scene's texture (tenths of a kelvin, a few
       counts) at ~1e-3 of the input range, next to hot objects thousands of counts away.
     * ``robust`` (our deviation, measured in docs/training.md): per frame,
       ``asinh((raw - median) / IQR)`` with ``IQR = p75 - p25`` of that frame's counts

@@ -36,7 +36,7 @@ from thermodepth.synth.spaces import VEHICLE_V_MAX, IndoorSpace, StreetRoute
 # unstable = shaky hand, aggresive = faster with larger rotations (ViViD's three handheld kinds).
 # Sized so that at the default synth.fps 20 the motion between t and t ± 5 (a training group)
 # stays inside the photometric loss's basin at the training resolution: robust/unstable about
-# 1-2 deg and 0.1-0.15 m, aggresive about 5 deg and 0.3 m (docs/training.md, issue #6: with
+# 1-2 deg and 0.1-0.15 m, aggresive about 5 deg and 0.3 m (docs/training.md: with
 # 4x these rotations at 10 fps neither the pose network nor direct pose optimisation found the
 # motion, and training did not beat a constant depth).
 # ``turn_rate`` (deg/s, shared_space only): how fast a walk's path may turn (the sway above comes

@@ -181,7 +181,8 @@ class Validator:
         """The baselines and whether the ``final`` validation metrics (of :meth:`run`) beat them.
 
         Pose: beating the static camera needs both ATE and RE below its own; beating constant
-        velocity, ATE below its own (the issue's bar for the test sequences).
+        velocity, ATE below its own (RE shown, not required). ``thermodepth.report`` gives the
+        test sequences the same two verdicts.
         """
         nan = float("nan")
         abs_rel, ate, re = (float(final.get(k, nan)) for k in ("abs_rel", "ate", "re"))
