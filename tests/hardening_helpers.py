@@ -1,5 +1,6 @@
-"""Helpers of the hardening tests (test_hardening*.py): run a stage script or ``thermodepth infer`` in
-process the way its shell entry point would, hash folder trees, and fabricate hostile inputs."""
+"""Helpers of the hardening tests (test_hardening*.py): run a stage script or ``thermodepth
+infer`` in process the way its shell entry point would, hash folder trees, and fabricate hostile
+inputs."""
 
 from __future__ import annotations
 

@@ -2,7 +2,8 @@
 
 One test (or parametrized family) per failure case, each marked with its class —
 ``data_loss``, ``injection``, ``silent``, ``traceback``, ``resource`` (pyproject.toml's
-markers) — and named after it. Every test here failed on the code before its fix. The generated corrupted-input sweep is ``test_hardening_fuzz.py``.
+markers) — and named after it. Every test here failed on the code before its fix. The
+generated corrupted-input sweep is ``test_hardening_fuzz.py``.
 """
 
 from __future__ import annotations

@@ -38,8 +38,9 @@ def raw_to_input(
 
     * ``fixed`` (the paper and the official code): ``(raw / 2**14 - mean) / std`` — one
       mean/std for the one channel (upstream's ``Normalize`` carries three channels' mean/std
-      for the one thermal channel; only the first of each is used). On raw thermal this leaves the scene's texture (tenths of a kelvin, a few
-      counts) at ~1e-3 of the input range, next to hot objects thousands of counts away.
+      for the one thermal channel; only the first of each is used). On raw thermal this leaves
+      the scene's texture (tenths of a kelvin, a few counts) at ~1e-3 of the input range, next
+      to hot objects thousands of counts away.
     * ``robust`` (our deviation, measured in docs/training.md): per frame,
       ``asinh((raw - median) / IQR)`` with ``IQR = p75 - p25`` of that frame's counts
       (floored at :data:`ROBUST_MIN_SPREAD`). A monotonic, per-frame invertible map: the
