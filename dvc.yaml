@@ -189,6 +189,7 @@ stages:
         # the full record (labels, sequence lists, every metric): report and summary read it
         - metrics/depth_${item}.json:
             cache: false
+      plots:
         - docs/figures/depth_${item}.png:
             cache: false
 
@@ -276,8 +277,89 @@ stages:
       - metrics/timing.json:  # training wall time: machine-dependent, kept apart from results
           cache: false
 
+  # Documentation figures of the synthetic source and of the mapping methods: rendered in memory
+  # from params (no data deps), so they follow the params and the code instead of going stale.
+  synth_figure:
+    cmd: python pipeline/synth_figure.py docs/figures/synth_overview.png
+    deps:
+      - pipeline/synth_figure.py
+      - src/thermodepth/synth
+      - src/thermodepth/data/__init__.py
+      - src/thermodepth/data/layout.py
+      - src/thermodepth/vivid.py
+      - src/thermodepth/viz.py
+      - src/thermodepth/params.py
+      - src/thermodepth/config.py
+      - src/thermodepth/fileio.py
+      - src/thermodepth/parallel.py
+      - src/thermodepth/stage.py
+    params:                   # every synth key that changes the data (not workers)
+      - synth.seed
+      - synth.layout
+      - synth.height
+      - synth.width
+      - synth.frames_per_sequence
+      - synth.fps
+      - synth.num_val_sequences
+      - synth.netd
+      - synth.blur_sigma
+      - synth.depth_range
+    plots:
+      - docs/figures/synth_overview.png:
+          cache: false
+
+  mapping_figure:
+    cmd: python pipeline/mapping_figure.py docs/figures/mapping_analysis.png docs/mapping_analysis.md
+    deps:
+      - pipeline/mapping_figure.py
+      - src/thermodepth/mapping_analysis.py
+      - src/thermodepth/mapping.py
+      - src/thermodepth/mapcache.py
+      - src/thermodepth/geometry.py
+      - src/thermodepth/synth/__init__.py
+      - src/thermodepth/synth/dataset.py
+      - src/thermodepth/synth/navigation.py
+      - src/thermodepth/synth/radiometry.py
+      - src/thermodepth/synth/render.py
+      - src/thermodepth/synth/scenes.py
+      - src/thermodepth/synth/sensor.py
+      - src/thermodepth/synth/sequences.py
+      - src/thermodepth/synth/spaces.py
+      - src/thermodepth/synth/trajectories.py
+      - src/thermodepth/data
+      - src/thermodepth/vivid.py
+      - src/thermodepth/viz.py
+      - src/thermodepth/params.py
+      - src/thermodepth/config.py
+      - src/thermodepth/fileio.py
+      - src/thermodepth/parallel.py
+      - src/thermodepth/stage.py
+    params:                   # all methods are measured: not mapping.method
+      - synth.seed
+      - synth.layout
+      - synth.height
+      - synth.width
+      - synth.frames_per_sequence
+      - synth.fps
+      - synth.num_val_sequences
+      - synth.netd
+      - synth.blur_sigma
+      - synth.depth_range
+      - mapping.n_bins
+      - mapping.clip_limit
+      - mapping.tile_grid
+      - mapping.sequence_length
+      - mapping.interval
+      - extract.min_speed
+    outs:
+      - docs/mapping_analysis.md:
+          cache: false
+    plots:
+      - docs/figures/mapping_analysis.png:
+          cache: false
+
 # Training curves as data: `dvc plots diff` overlays experiments (x: epoch). The PNGs stay as
-# the stages' own plots.
+# the stages' own plots (every PNG a stage writes is a `plots:` entry, cache: false).
 plots:
   - val_abs_rel:
       x: epoch

@@ -1,7 +1,7 @@
 # thermodepth hyperparameters: one section per stage, every key required and typed
 # (schema: src/thermodepth/params.py). Editing a key reruns only the stages that use it.
 
-synth:                      # synthetic raw-thermal ViViD-layout source (stage: synthesize)
+synth:                      # synthetic raw-thermal ViViD-layout source (stages: synthesize; synth_figure, mapping_figure)
   seed: 0                   # master seed; each sequence derives its own seed from it and its name
   layout: shared_space      # shared_space: one indoor space + one street per dataset from the master seed, every sequence (val, test too)
                             # a trajectory through them, the condition changes temperatures only (ViViD's recording protocol; upstream
@@ -21,7 +21,7 @@ synth:                      # synthetic raw-thermal ViViD-layout source (stage: 
     outdoor: 100.0
   workers: 2                # parallel processes over sequences
 
-extract:                    # raw ViViD layout -> processed layout (stage: extract)
+extract:                    # raw ViViD layout -> processed layout (stage: extract; min_speed: mapping_figure)
   raw_root: data/raw/synthetic  # raw ViViD-layout root (or an already-processed ViViD root); point at the real dataset here
   height: 256               # processed thermal height (px); K is scaled accordingly
   width: 320                # processed thermal width (px)
@@ -30,7 +30,7 @@ extract:                    # raw ViViD layout -> processed layout (stage: extra
   well_lit_frames: null     # optional path to a frame list (numbers or stems) of the well-lit part of indoor_robust_varying -> sequence indoor_robust_varying_lit
   workers: 2                # parallel processes over sequences (1: in-process)
 
-mapping:                    # group-wise thermal mapping cache (stage: map)
+mapping:                    # group-wise thermal mapping cache (stage: map; all keys but method: mapping_figure)
   method: tctr_lde          # tctr_lde (paper) | tctr | raw | local_window | per_frame
   n_bins: 30                # TCTR histogram bins N_bin (paper: 30)
   clip_limit:               # CLAHE clip limit epsilon per scene type (paper: indoor 3, outdoor 2)

@@ -19,7 +19,7 @@ Data: ``--processed``/``--cache`` (default ``data/processed`` and ``data/mapped/
 pipeline has run), else a temporary dataset of random raw-looking 256×320 frames.
 
 Usage: ``python benchmarks/bench_loader.py [--samples 64] [--steps 3] [--repeats 5]
-[--params params.yaml]`` (e.g. a file made by ``pipeline/apply_profile.py profiles/paper.yaml``).
+[--params params.yaml]`` (e.g. a file made by ``tools/apply_profile.py profiles/paper.yaml``).
 """
 
 from __future__ import annotations

@@ -148,7 +148,7 @@ host_volume_repro() { # a clone on the host, mounted at /app, run as an uid the 
     local as_host=(podman run "${run_args[@]}" --user "$host_uid:$host_uid" -v "$work/project:/app"
         "$image")
     if [[ -n "$profile" ]]; then
-        "${as_host[@]}" python pipeline/apply_profile.py "$profile" || return
+        "${as_host[@]}" python tools/apply_profile.py "$profile" || return
     fi
     # shellcheck disable=SC2086  # a word list of stage names
     "${as_host[@]}" dvc repro --quiet $repro_targets || return

@@ -2,7 +2,7 @@
 # ThermalMonoDepth code (train.py and scripts/train_vivid_resnet18_*.sh). Meant for a GPU and
 # the real ViViD dataset (point extract.raw_root at it); on 2 CPU cores it would take weeks.
 # Apply it as an overlay (only the keys below change; docs/training.md has the other ways):
-#   python pipeline/apply_profile.py profiles/paper.yaml --out params.paper.yaml
+#   python tools/apply_profile.py profiles/paper.yaml --out params.paper.yaml
 #   dvc exp run -S train.height=256 -S train.width=320 ...   (the same values, one -S each)
 train:
   height: 256            # upstream trains on the 256x320 processed ViViD ("VIVID_256")

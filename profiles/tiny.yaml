@@ -1,6 +1,6 @@
 # Tiny profile: the whole pipeline in about a minute on 2 cores, for the end-to-end test
 # (tests/test_pipeline_e2e.py) and for a quick smoke on a new machine:
-#   python pipeline/apply_profile.py profiles/tiny.yaml --out /tmp/params.yaml
+#   python tools/apply_profile.py profiles/tiny.yaml --out /tmp/params.yaml
 # Only the keys listed here change; everything else stays as in params.yaml.
 synth:
   height: 64

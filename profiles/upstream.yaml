@@ -2,7 +2,7 @@
 # common/loss/*, scripts/train_vivid_resnet18_*.sh), every documented deviation of ours switched
 # to the official behaviour (docs/upstream.md has one row per switch and the evidence).
 # Apply it as an overlay (only the keys below change):
-#   python pipeline/apply_profile.py profiles/upstream.yaml --out params.upstream.yaml
+#   python tools/apply_profile.py profiles/upstream.yaml --out params.upstream.yaml
 # Combine with profiles/paper.yaml for upstream's resolution and epochs on a GPU.
 loss:
   image_normalization: upstream   # Normalize(0.45, 0.225) of the mapped image for every loss term

@@ -125,6 +125,42 @@ def test_metrics_are_uncached_json_under_metrics(name: str) -> None:
         assert opts.get("cache") is False, f"{name}: metrics {path} must have cache: false"
 
 
+def _entries(stage: dict, kind: str) -> list[tuple[str, dict]]:
+    """``(path, options)`` of a stage's ``outs`` / ``metrics`` / ``plots`` entries."""
+    out = []
+    for entry in stage.get(kind, []):
+        path, opts = next(iter(entry.items())) if isinstance(entry, dict) else (entry, {})
+        out.append((path, opts or {}))
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_figures_are_uncached_plots(name: str) -> None:
+    """One rule for figures (docs/architecture.md): every PNG a stage writes is a ``plots:``
+    entry, never an ``outs:`` one, and everything a stage writes under docs/ is uncached (git
+    keeps it, so the docs render where the repository is read)."""
+    stage = STAGES[name]
+    pngs_in_outs = [p for p, _ in _entries(stage, "outs") if p.endswith(".png")]
+    assert not pngs_in_outs, f"{name}: figures declared as outs, not plots: {pngs_in_outs}"
+    written = [e for kind in ("outs", "metrics", "plots") for e in _entries(stage, kind)]
+    cached = [p for p, o in written if p.startswith("docs/") and o.get("cache", True)]
+    assert not cached, f"{name}: docs outputs must have cache: false: {cached}"
+
+
+def test_pipeline_holds_stage_entry_points_only() -> None:
+    """Every ``pipeline/*.py`` is the script of a stage (tools live in ``tools/``)."""
+    scripts = {re.search(r"python\s+(\S+\.py)", s["cmd"]).group(1) for s in STAGES.values()}
+    present = {f"pipeline/{f.name}" for f in (ROOT / "pipeline").glob("*.py")}
+    assert present <= scripts, sorted(present - scripts)
+
+
+def test_every_docs_figure_is_written_by_a_stage() -> None:
+    """No figure under docs/figures/ goes stale outside the pipeline."""
+    written = {p for stage in STAGES.values() for p, _ in _entries(stage, "plots")}
+    committed = {f"docs/figures/{f.name}" for f in (ROOT / "docs" / "figures").glob("*.png")}
+    assert committed <= written, sorted(committed - written)
+
+
 @pytest.mark.parametrize("name", sorted(STAGES))
 def test_params_keys_exist(name: str) -> None:
     """Every params dependency names a real section or dotted key of params.yaml."""
@@ -158,6 +194,8 @@ RESULT_SECTIONS = {
     "map@outdoor": ("mapping",),
     "train@indoor": ("model", "loss", "train"),
     "train@outdoor": ("model", "loss", "train"),
+    "synth_figure": ("synth",),
+    "mapping_figure": ("synth",),
 }
 
 

@@ -71,6 +71,9 @@ def test_repro_produces_metrics_and_tables(project: Path) -> None:
             assert path.is_file(), f"missing {path.name}"
             assert json.loads(path.read_text()), f"{path.name} is empty"
     assert (project / "docs" / "results.md").is_file()
+    for figure in ("synth_overview.png", "mapping_analysis.png"):
+        assert (project / "docs" / "figures" / figure).stat().st_size > 0
+    assert "| `tctr_lde` | indoor |" in (project / "docs" / "mapping_analysis.md").read_text()
     assert (project / "mlflow.db").is_file()
 
 
@@ -112,9 +115,9 @@ def _edit(project: Path, dotted: str, value: object) -> object:
     ("key", "value", "expected"),
     [
         ("train.lr", 3.0e-4, {"train@indoor", "train@outdoor"}),
-        ("mapping.n_bins", 20, {"map@indoor", "map@outdoor"}),
+        ("mapping.n_bins", 20, {"map@indoor", "map@outdoor", "mapping_figure"}),
         ("eval.pose_snippet", 3, {"eval_pose@indoor", "eval_pose@outdoor"}),
-        ("synth.seed", 123, {"synthesize"}),
+        ("synth.seed", 123, {"synthesize", "synth_figure", "mapping_figure"}),
         # result-invariant keys rerun nothing (dvc.yaml lists the result-affecting keys only)
         ("train.num_workers", 1, set()),
         ("train.num_val_images", 2, set()),

@@ -1,4 +1,4 @@
-"""Apply a params profile overlay: ``python pipeline/apply_profile.py profiles/X.yaml``.
+"""Apply a params profile overlay: ``python tools/apply_profile.py profiles/X.yaml``.
 
 Writes the merged, validated result to params.yaml (or ``--out``). Comments of params.yaml are not
 kept in the output; use ``--out`` to write a copy instead of editing the documented file in place.
@@ -7,7 +7,7 @@ kept in the output; use ``--out`` to write a copy instead of editing the documen
 quoted) after validating the merge, so a profile runs as a DVC experiment and params.yaml stays as
 committed::
 
-    dvc exp run -n paper $(python pipeline/apply_profile.py profiles/paper.yaml --exp-args)
+    dvc exp run -n paper $(python tools/apply_profile.py profiles/paper.yaml --exp-args)
 """
 
 from __future__ import annotations
