@@ -28,7 +28,7 @@ export PYTHONDONTWRITEBYTECODE := 1
 # results (training's thread count is train.threads in params.yaml).
 export OMP_WAIT_POLICY ?= PASSIVE
 
-.PHONY: venv repro test lint format bench docker-smoke clean-venv mlflow-ui
+.PHONY: venv repro test test-fast lint format bench docker-smoke clean-venv mlflow-ui
 
 venv: $(STAMP)
 
@@ -54,6 +54,11 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -q
+
+# The edit-test loop: the unit tests, without the tests marked slow (pyproject.toml: end-to-end
+# runs, training loops, real MLflow stores). `make test` (what CI runs) stays complete.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

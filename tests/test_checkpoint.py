@@ -43,6 +43,7 @@ def _save(path: Path, model: torch.nn.Module, params: Params, **kw: object) -> P
     return ckpt.save_checkpoint(path, **args)  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 def test_round_trip_weights_only(tmp_path: Path, model: DepthPoseNet, params: Params) -> None:
     path = _save(tmp_path / "last.pt", model, params)
     # The file must load with the safe unpickler, i.e. hold no pickled classes at all.
@@ -127,6 +128,7 @@ def test_foreign_files(tmp_path: Path) -> None:
     assert "weights_only" in _one_line_error(pickled)
 
 
+@pytest.mark.slow
 def test_architecture_mismatch(tmp_path: Path, model: DepthPoseNet, params: Params) -> None:
     path = _save(tmp_path / "last.pt", model, params)
     state = torch.load(path, weights_only=True)
@@ -150,6 +152,7 @@ def test_incompatible_stored_params(tmp_path: Path, model: DepthPoseNet, params:
     assert "no_such_key" in _one_line_error(path)
 
 
+@pytest.mark.slow
 def test_keys_added_later_get_their_former_behaviour(
     tmp_path: Path, model: DepthPoseNet, params: Params
 ) -> None:

@@ -73,6 +73,7 @@ def _check_outputs(out: Path, stems: list[str], checkpoint: Path, frames: np.nda
         assert image.shape == (H, 2 * W, 3)  # mapped input | colorized depth
 
 
+@pytest.mark.slow
 def test_infer_folder_of_16bit_pngs(
     checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -100,6 +101,7 @@ def test_infer_folder_of_16bit_pngs(
     _check_outputs(tmp_path / "o", stems, checkpoint, frames)
 
 
+@pytest.mark.slow
 def test_infer_npy_stack_and_16bit_video(
     checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -196,6 +198,7 @@ def _bad_inputs(tmp: Path, checkpoint: Path) -> dict[str, tuple[Path, Path, str]
     }
 
 
+@pytest.mark.slow
 def test_bad_inputs_give_one_line_and_exit_1(
     checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -149,6 +149,7 @@ def _oracle_depth(model: object, raws: np.ndarray, params: Params, **_: object) 
     return (np.where(depth > 0, depth, 5.0) / 4.0).astype(np.float32)  # scale 1/4 on purpose
 
 
+@pytest.mark.slow
 def test_evaluate_depth_oracle_gives_zero_errors(
     dataset: Path, checkpoints: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -197,6 +198,7 @@ def real_run(dataset: Path, checkpoints: Path, tmp_path_factory: pytest.TempPath
     return out
 
 
+@pytest.mark.slow
 def test_constant_baseline_matches_independent_computation(dataset: Path, real_run: Path) -> None:
     out = json.loads((real_run / "metrics" / "depth_indoor.json").read_text())
     abs_rels, a1s = [], []
@@ -243,6 +245,7 @@ def test_layout_prior_matches_independent_computation(dataset: Path, real_run: P
         assert base["abs_rel"] != out["groups"][group]["constant_depth"]["abs_rel"]
 
 
+@pytest.mark.slow
 def test_layout_prior_predictor_scores_exactly_the_layout_prior(
     dataset: Path, checkpoints: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -277,6 +280,7 @@ def _oracle_relative(dataset: Path, scale: float):
     return fn
 
 
+@pytest.mark.slow
 def test_evaluate_pose_oracle_gives_zero_errors(
     dataset: Path, checkpoints: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -308,6 +312,7 @@ def test_evaluate_pose_oracle_gives_zero_errors(
     assert cv2.imread(str(tmp_path / "p.png")) is not None
 
 
+@pytest.mark.slow
 def test_evaluate_pose_detects_reversed_convention(
     dataset: Path, checkpoints: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -339,6 +344,7 @@ def _constant_motion(n: int, step: np.ndarray, start: np.ndarray) -> np.ndarray:
     return np.stack(world)[:, :3, :]
 
 
+@pytest.mark.slow
 def test_constant_velocity_is_exact_on_constant_motion(
     checkpoints: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -524,6 +530,7 @@ def test_eval_params_are_range_checked(change: dict, match: str) -> None:
         dataclasses.replace(tiny_params().eval, **change)
 
 
+@pytest.mark.slow
 def test_stage_entry_point_reports_one_line(dataset: Path, tmp_path: Path) -> None:
     import subprocess
     import sys
@@ -631,6 +638,7 @@ def test_pose_selection_score_hand_computed() -> None:
     assert validation.pose_selection_score(model, still) == pytest.approx(0.015)
 
 
+@pytest.mark.slow
 def test_training_selects_best_pose_by_pose_score_not_ate(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -686,6 +694,7 @@ def test_training_selects_best_pose_by_pose_score_not_ate(
     assert run.data.tags["beats_layout_prior"] == str(result["beats_layout_prior"])
 
 
+@pytest.mark.slow
 def test_evaluation_runs_with_the_training_thread_count(tmp_path: Path) -> None:
     """The eval stages use the checkpoint's train.threads (metrics independent of the cores)."""
     import dataclasses

@@ -447,6 +447,7 @@ def test_calibration_formats(tmp_path: Path, text: str) -> None:
 
 
 @pytest.mark.parametrize("workers", [1, 2])
+@pytest.mark.slow
 def test_failure_keeps_previous_output_and_leaves_no_temp(tmp_path: Path, workers: int) -> None:
     names = ["indoor_robust_global", "indoor_unstable_local", "indoor_robust_dark", "indoor_val1"]
     raw = make_raw_vivid(tmp_path / "raw", sequences=names, n_frames=4)
@@ -524,6 +525,7 @@ def test_upstream_well_lit_folder_is_recognized(tmp_path: Path) -> None:
 # --- the stage entry point --------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cli_success_and_failure(tmp_path: Path) -> None:
     raw = make_raw_vivid(
         tmp_path / "raw",

@@ -122,6 +122,7 @@ def test_data_loss_extract_never_replaces_its_input(tmp_path: Path, case: str) -
 
 
 @pytest.mark.data_loss
+@pytest.mark.slow
 def test_data_loss_processed_root_as_raw_root_of_its_own_output(tmp_path: Path) -> None:
     """``extract.raw_root: data/processed``: run directly, the stage refuses before touching
     anything; under ``dvc repro``, DVC refuses the dep that is its own output (checked here on
@@ -207,6 +208,7 @@ def _dvc_cmd(repo: Path, stage: str) -> str:
 
 @pytest.mark.injection
 @pytest.mark.parametrize("name", ["x$(touch pwned)", "with space", "semi;colon`uname`"])
+@pytest.mark.slow
 def test_injection_raw_root_is_one_argument_of_the_dvc_command(tmp_path: Path, name: str) -> None:
     """The extract command exactly as DVC renders it from dvc.yaml and params.yaml, run through
     the shell as ``dvc repro`` does: the path is one argument, nothing in it is executed."""
@@ -406,6 +408,7 @@ def _second_run(project: Path) -> tuple[list[str], str | None]:
 
 
 @pytest.mark.silent
+@pytest.mark.slow
 def test_silent_corrupt_mlflow_db_is_detected(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
 ) -> None:
@@ -559,6 +562,7 @@ def test_traceback_checkpoint_structure_is_type_checked(
 
 @pytest.mark.traceback
 @pytest.mark.parametrize("shape", ["oserror", "torch_runtime_error"])
+@pytest.mark.slow
 def test_traceback_disk_full_while_saving_keeps_last_pt(
     tmp_path: Path, checkpoint: Path, monkeypatch: pytest.MonkeyPatch, shape: str
 ) -> None:
@@ -635,6 +639,7 @@ def test_resource_yaml_document_size_is_bounded(tmp_path: Path) -> None:
 
 
 @pytest.mark.resource
+@pytest.mark.slow
 def test_resource_error_messages_quote_values_briefly(tmp_path: Path) -> None:
     huge = [list(range(10_000))] * 3
     assert len(short_repr(huge)) < 100
@@ -729,6 +734,7 @@ def test_traceback_second_trainer_in_one_checkpoint_folder_is_refused(tmp_path: 
 
 
 @pytest.mark.silent
+@pytest.mark.slow
 def test_silent_checkpoint_bytes_depend_on_values_only(tmp_path: Path) -> None:
     """Equal contents give equal bytes whether or not equal strings were one object (a resumed
     run's strings come back from ``last.pt`` as separate objects)."""
@@ -743,6 +749,7 @@ def test_silent_checkpoint_bytes_depend_on_values_only(tmp_path: Path) -> None:
 
 
 @pytest.mark.traceback
+@pytest.mark.slow
 def test_traceback_read_only_mlflow_db_is_one_warning(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
 ) -> None:

@@ -38,7 +38,7 @@ from thermodepth.data import layout
 from thermodepth.data.extract import extract
 from thermodepth.params import load_params
 
-pytestmark = [pytest.mark.data_loss, pytest.mark.silent, pytest.mark.traceback]
+pytestmark = [pytest.mark.data_loss, pytest.mark.silent, pytest.mark.traceback, pytest.mark.slow]
 
 SEQ = "indoor_robust_global"
 SEQUENCES = [SEQ, "indoor_robust_dark", "indoor_val1", "indoor_robust_varying"]

@@ -146,6 +146,7 @@ def _png_size(path: Path) -> tuple[int, int]:
     return struct.unpack(">II", data[16:24])
 
 
+@pytest.mark.slow
 def test_write_mapping_analysis_writes_the_figure_and_the_table(tmp_path: Path) -> None:
     params = _tiny_params()
     figure, table = tmp_path / "fig" / "mapping.png", tmp_path / "doc" / "mapping.md"

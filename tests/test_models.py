@@ -64,6 +64,7 @@ def net18() -> DepthPoseNet:
 
 @pytest.mark.parametrize(("h", "w", "batch"), [(64, 80, 2), (128, 160, 1), (256, 320, 1)])
 @torch.no_grad()
+@pytest.mark.slow
 def test_encoder_decoder_shapes_single_channel(
     net18: DepthPoseNet, h: int, w: int, batch: int
 ) -> None:
@@ -81,6 +82,7 @@ def test_encoder_decoder_shapes_single_channel(
 
 
 @torch.no_grad()
+@pytest.mark.slow
 def test_resnet50_channels_and_forward_type_in_train_and_eval() -> None:
     net = DepthPoseNet(model_params("resnet50"))
     img = torch.randn(2, 1, 64, 64)
@@ -119,6 +121,7 @@ def _scalar(tgt_disps, ref_disps, poses, poses_inv) -> torch.Tensor:
 
 
 @pytest.mark.parametrize("pose_net", POSE_NETS)
+@pytest.mark.slow
 def test_feature_reuse_equals_recomputation_outputs_and_gradients(pose_net: str) -> None:
     # float64 so that the only difference left, the summation order of gradient contributions
     # from 3 vs 11 encoder graph copies, is far below the tolerance
@@ -164,6 +167,7 @@ def _fake_imagenet(tmp_path: Path, encoder: str = "resnet18") -> tuple[Path, dic
     return path, state
 
 
+@pytest.mark.slow
 def test_imagenet_conversion_sums_rgb_conv1(tmp_path: Path) -> None:
     path, state = _fake_imagenet(tmp_path)
     net = DepthPoseNet(model_params(weights=str(path)))
@@ -181,6 +185,7 @@ def test_imagenet_conversion_sums_rgb_conv1(tmp_path: Path) -> None:
     assert not torch.equal(other.encoder.conv1.weight, net.encoder.conv1.weight)
 
 
+@pytest.mark.slow
 def test_imagenet_mismatch_errors_name_file_and_key(tmp_path: Path) -> None:
     path, state = _fake_imagenet(tmp_path)
     with pytest.raises(ValueError, match=r"absent\.pth: file not found"):
@@ -263,6 +268,7 @@ def _count(module: nn.Module | None) -> int:
         ("separate_encoder", 1_313_030, 11_173_376),
     ],
 )
+@pytest.mark.slow
 def test_pose_net_parameter_counts_by_hand(pose_net: str, decoder: int, pose_encoder: int) -> None:
     by_hand = {
         "squeeze_each": _pose_decoder_count(512, 2),
@@ -283,6 +289,7 @@ def test_pose_net_parameter_counts_by_hand(pose_net: str, decoder: int, pose_enc
 
 @pytest.mark.parametrize("pose_net", POSE_NETS)
 @torch.no_grad()
+@pytest.mark.slow
 def test_pose_shapes_order_and_feature_reuse(pose_net: str) -> None:
     net = DepthPoseNet(model_params(pose_net=pose_net)).eval()
     a, b = torch.randn(3, 1, 64, 80), torch.randn(3, 1, 64, 80)
@@ -310,6 +317,7 @@ def _count_calls(module: nn.Module | None) -> list[int]:
 
 @pytest.mark.parametrize("bn_updates", ["once", "upstream"])
 @pytest.mark.parametrize("pose_net", POSE_NETS)
+@pytest.mark.slow
 def test_predict_group_encodes_each_frame_once(pose_net: str, bn_updates: str) -> None:
     net = DepthPoseNet(model_params(pose_net=pose_net, encoder_bn_updates=bn_updates))
     tgt, refs = torch.randn(2, 1, 64, 80), [torch.randn(2, 1, 64, 80) for _ in range(2)]
@@ -329,6 +337,7 @@ def test_predict_group_encodes_each_frame_once(pose_net: str, bn_updates: str) -
 
 
 @pytest.mark.parametrize("pose_net", POSE_NETS)
+@pytest.mark.slow
 def test_time_ordered_pose_inputs_ask_earlier_frame_first_and_invert(pose_net: str) -> None:
     net = DepthPoseNet(model_params(pose_net=pose_net, pose_inputs="time_ordered")).eval()
     before, tgt, after = (torch.randn(2, 1, 64, 80) for _ in range(3))
@@ -348,6 +357,7 @@ def test_time_ordered_pose_inputs_ask_earlier_frame_first_and_invert(pose_net: s
         DepthPoseNet(model_params(pose_inputs="random"))
 
 
+@pytest.mark.slow
 def test_separate_encoder_pose_loss_reaches_only_the_pose_network() -> None:
     tgt, refs = torch.randn(2, 1, 64, 80), [torch.randn(2, 1, 64, 80) for _ in range(2)]
     weights = torch.arange(1.0, 7.0)
@@ -424,6 +434,7 @@ def _train_one_step(
 
 
 @pytest.mark.parametrize("pose_net", SHARED)
+@pytest.mark.slow
 def test_encoder_bn_updates_upstream_equals_11_passes(pose_net: str) -> None:
     once, logs_once, before = _train_one_step(pose_net, "once")
     upstream, logs_up, _ = _train_one_step(pose_net, "upstream")
@@ -461,6 +472,7 @@ def test_encoder_bn_updates_upstream_equals_11_passes(pose_net: str) -> None:
     assert int(got_up["bn1.num_batches_tracked"]) == 11
 
 
+@pytest.mark.slow
 def test_encoder_bn_updates_has_no_effect_with_separate_encoder() -> None:
     """Upstream's separate PoseResNet case already runs like ours: depth encoder 3×, pose 4×."""
     once, logs_once, _ = _train_one_step("separate_encoder", "once")
@@ -475,6 +487,7 @@ def test_encoder_bn_updates_has_no_effect_with_separate_encoder() -> None:
     assert int(upstream.pose_encoder.bn1.num_batches_tracked) == 4
 
 
+@pytest.mark.slow
 def test_pose_lr_scale_is_the_pose_group_learning_rate() -> None:
     """Adam's first step moves every parameter by lr · g / (|g| + eps): with g = 1, by ~lr."""
     from thermodepth.training.loop import _make_model
@@ -511,6 +524,7 @@ def test_imagenet_weights_for_the_two_frame_pose_encoder(tmp_path: Path) -> None
     torch.testing.assert_close(net.encoder.conv1(grey), rgb_response, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_checkpoint_rebuilds_the_pose_net_it_was_trained_with(tmp_path: Path) -> None:
     from thermodepth.checkpoint import load_model, save_checkpoint
     from thermodepth.predict import consecutive_relative_poses, prepare_inputs

@@ -23,6 +23,9 @@ from conftest import fixture_thermal, tiny_train_params
 from hardening_helpers import save_test_checkpoint
 from thermodepth import cli, tracking
 
+# Every test here needs the MLflow store of the module fixture (a model logged and registered).
+pytestmark = pytest.mark.slow
+
 SCENE = "indoor"
 H, W = 40, 56  # "processed" frames; the model runs at 48x64 (tiny_train_params)
 
@@ -128,7 +131,6 @@ def _stop(proc: subprocess.Popen) -> None:
     proc.wait()
 
 
-@pytest.mark.slow
 def test_served_model_answers_with_the_infer_depth(store: dict, infer_depth: np.ndarray) -> None:
     port = _free_port()
     mlflow_cli = _mlflow_cli()

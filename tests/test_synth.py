@@ -348,6 +348,7 @@ def _digest(root: Path) -> dict[str, str]:
     }
 
 
+@pytest.mark.slow
 def test_dataset_bytes_independent_of_workers_and_match_library(tmp_path: Path) -> None:
     params = small(height=24, width=32, frames_per_sequence={"indoor": 3, "outdoor": 3})
     one = write_dataset(tmp_path / "one", params)
@@ -435,6 +436,7 @@ def test_unknown_sequence_and_frame_count_fail_before_rendering(tmp_path: Path) 
     assert not (tmp_path / "raw").exists()
 
 
+@pytest.mark.slow
 def test_stage_cli(tmp_path: Path) -> None:
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     params["synth"].update(
@@ -606,6 +608,7 @@ def test_trajectories_stay_inside_the_shared_space_with_clearance() -> None:
             assert dist.min() > 1.0, (name, dist.min())
 
 
+@pytest.mark.slow
 def test_gt_depth_keeps_clear_of_the_camera_over_whole_sequences() -> None:
     # Rendered at a small size over the full default length: nothing nearer than 0.3 m is ever
     # in view and indoors every pixel sees a surface (the space is closed: no holes).

@@ -43,6 +43,7 @@ def _tracking_warnings(record: list[warnings.WarningMessage]) -> list[str]:
     return [str(w.message) for w in record if issubclass(w.category, TrackingWarning)]
 
 
+@pytest.mark.slow
 def test_run_lands_in_sqlite_store_and_reads_back(
     project: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -90,6 +91,7 @@ def test_run_lands_in_sqlite_store_and_reads_back(
     assert not (project / "sub" / "dir" / "mlruns").exists()
 
 
+@pytest.mark.slow
 def test_many_params_are_batched_and_long_values_truncated(project: Path) -> None:
     params = {f"p{i:03d}": i for i in range(250)}  # > 100 per log_batch
     params["long"] = "x" * 7000
@@ -106,6 +108,7 @@ def test_many_params_are_batched_and_long_values_truncated(project: Path) -> Non
     assert len(logged["long"]) == tracking.MAX_PARAM_VALUE_LENGTH
 
 
+@pytest.mark.slow
 def test_failed_stage_marks_run_failed_and_reraises(project: Path) -> None:
     with (
         pytest.raises(RuntimeError, match="boom"),
@@ -123,6 +126,7 @@ def _closed_port() -> int:
 
 
 @pytest.mark.parametrize("kind", ["scheme", "path_under_file", "unreachable"])
+@pytest.mark.slow
 def test_bad_uri_warns_once_and_stage_completes(
     kind: str, project: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -154,6 +158,7 @@ def test_bad_uri_warns_once_and_stage_completes(
 
 
 @pytest.mark.parametrize("how", ["readonly_uri", "chmod"])
+@pytest.mark.slow
 def test_read_only_store_warns_once(
     how: str, project: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

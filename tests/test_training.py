@@ -359,6 +359,7 @@ def test_sampler_covers_the_dataset() -> None:
 
 
 # --- the loop ---------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_reference_run_outputs(reference: tuple[TrainPaths, dict[str, Any], str]) -> None:
     paths, result, _ = reference
     assert result["epochs"] == 3 and result["global_step"] == 6
@@ -376,6 +377,7 @@ def test_reference_run_outputs(reference: tuple[TrainPaths, dict[str, Any], str]
     assert load_checkpoint(paths.checkpoint_dir / "best_depth.pt")["optimizer"] is None
 
 
+@pytest.mark.slow
 def test_curves_tsv_holds_every_epoch(reference: tuple[TrainPaths, dict[str, Any], str]) -> None:
     """metrics/train_<scene>.tsv: one row per epoch, the epoch records' values, wall seconds."""
     import csv
@@ -418,6 +420,7 @@ def test_set_aside_keeps_the_newest_runs(tmp_path: Path) -> None:
     assert [p.name for p in previous.iterdir()] == ["notes"]
 
 
+@pytest.mark.slow
 def test_mlflow_holds_the_run(reference: tuple[TrainPaths, dict[str, Any], str]) -> None:
     from mlflow.tracking import MlflowClient
 
@@ -456,6 +459,7 @@ def test_mlflow_holds_the_run(reference: tuple[TrainPaths, dict[str, Any], str])
     assert version.run_id == run_id
 
 
+@pytest.mark.slow
 def test_same_seed_same_weights(
     tmp_path: Path,
     data: tuple[Path, Path],
@@ -469,6 +473,7 @@ def test_same_seed_same_weights(
     assert result == reference[1]
 
 
+@pytest.mark.slow
 def test_resume_after_stop_equals_uninterrupted(
     tmp_path: Path,
     data: tuple[Path, Path],
@@ -503,6 +508,7 @@ def _bytes_without_provenance(path: Path) -> bytes:
     return buf.getvalue()
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_equals_uninterrupted(
     tmp_path: Path,
     data: tuple[Path, Path],
@@ -539,6 +545,7 @@ def test_resume_after_sigkill_equals_uninterrupted(
     _assert_same_run(reference[0].checkpoint_dir, paths.checkpoint_dir)
 
 
+@pytest.mark.slow
 def test_changed_params_start_fresh_and_keep_the_old(
     tmp_path: Path, tiny_params: Params, reference: tuple
 ) -> None:
