@@ -19,6 +19,8 @@ stages:
       - src/thermodepth/data/__init__.py
       - src/thermodepth/data/layout.py
       - src/thermodepth/data/splits.py   # the ViViD sequence names rendered
+      - src/thermodepth/camera.py
+      - src/thermodepth/shapes.py
       - src/thermodepth/params.py
       - src/thermodepth/config.py
       - src/thermodepth/fileio.py
@@ -44,6 +46,8 @@ stages:
     deps:
       - pipeline/extract.py
       - src/thermodepth/data
+      - src/thermodepth/camera.py
+      - src/thermodepth/shapes.py
       - src/thermodepth/params.py
       - src/thermodepth/config.py
       - src/thermodepth/fileio.py
@@ -108,6 +112,8 @@ stages:
         - src/thermodepth/serving.py
         - src/thermodepth/viz.py
         - src/thermodepth/data
+        - src/thermodepth/camera.py
+        - src/thermodepth/shapes.py
         - src/thermodepth/params.py
         - src/thermodepth/config.py
         - src/thermodepth/fileio.py
@@ -166,6 +172,8 @@ stages:
         - src/thermodepth/serving.py
         - src/thermodepth/viz.py
         - src/thermodepth/data
+        - src/thermodepth/camera.py
+        - src/thermodepth/shapes.py
         - src/thermodepth/params.py
         - src/thermodepth/config.py
         - src/thermodepth/fileio.py
@@ -205,6 +213,8 @@ stages:
         - src/thermodepth/serving.py
         - src/thermodepth/viz.py
         - src/thermodepth/data
+        - src/thermodepth/camera.py
+        - src/thermodepth/shapes.py
         - src/thermodepth/params.py
         - src/thermodepth/config.py
         - src/thermodepth/fileio.py
@@ -239,6 +249,8 @@ stages:
       - src/thermodepth/serving.py
       - src/thermodepth/viz.py
       - src/thermodepth/data
+      - src/thermodepth/camera.py
+      - src/thermodepth/shapes.py
       - src/thermodepth/params.py
       - src/thermodepth/config.py
       - src/thermodepth/fileio.py
@@ -267,6 +279,8 @@ stages:
       - src/thermodepth/serving.py
       - src/thermodepth/viz.py
       - src/thermodepth/data
+      - src/thermodepth/camera.py
+      - src/thermodepth/shapes.py
       - src/thermodepth/params.py
       - src/thermodepth/config.py
       - src/thermodepth/fileio.py

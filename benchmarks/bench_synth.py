@@ -26,7 +26,7 @@ import numpy as np
 from thermodepth.params import load_params
 from thermodepth.synth import default_sequence_names, parse_sequence, plan_sequence, write_dataset
 from thermodepth.synth.radiometry import temperature_to_counts
-from thermodepth.synth.render import _camera_rays, _cast, _shade, iter_frames
+from thermodepth.synth.render import _cast, _shade, camera_rays, iter_frames
 from thermodepth.synth.sensor import expose
 
 KINDS = (
@@ -60,7 +60,7 @@ def split_frame(name: str, repeats: int = 5) -> tuple[float, float, float]:
     """Best-of-``repeats`` milliseconds of (cast, shade, sensor) for one frame."""
     params = load_params().synth
     plan = plan_sequence(name, params, 1)
-    rays = _camera_rays(plan.K, plan.shape)
+    rays = camera_rays(plan.K, plan.shape)
     pose = plan.poses[0]
     R, o = pose[:, :3], pose[:, 3]
     r32 = R.astype(np.float32)

@@ -30,6 +30,7 @@ import time
 
 import torch
 
+from thermodepth.camera import centred_intrinsics
 from thermodepth.losses import compute_losses
 from thermodepth.models import DepthPoseNet, GroupPrediction
 from thermodepth.params import load_params
@@ -59,8 +60,7 @@ def run_child(variant: str, height: int, width: int, batch: int, steps: int, thr
     rss_model = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     net_in = [torch.randn(batch, 1, height, width) for _ in range(3)]
     loss_img = [torch.rand(batch, 1, height, width) for _ in range(3)]
-    f = 0.8 * width
-    K = torch.tensor([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
+    K = torch.from_numpy(centred_intrinsics(0.8 * width, height, width)).float()
     K = K.expand(batch, 3, 3).contiguous()
     torch.autograd.set_detect_anomaly(variant == "upstream")
 

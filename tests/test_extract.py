@@ -16,12 +16,13 @@ import numpy as np
 import pytest
 
 from conftest import default_K, fixture_poses, make_raw_vivid
+from thermodepth.camera import scale_intrinsics
 from thermodepth.data import layout, splits
 from thermodepth.data.extract import extract, read_frame_list, select_frames
 from thermodepth.data.files import read_calibration_K
 from thermodepth.data.preprocess import resize_thermal
 from thermodepth.data.processed import load_sequence
-from thermodepth.data.resample import resize_depth, scale_intrinsics
+from thermodepth.data.resample import resize_depth
 from thermodepth.params import ExtractParams
 from thermodepth.stage import run_stage
 
@@ -81,17 +82,6 @@ def test_scaled_K_projects_where_resize_thermal_moves_the_point(dst_hw: tuple[in
     sx = dst_hw[1] / w
     if sx != 1:
         assert abs(cu - (K[0, 0] * sx * X[0] / X[2] + K[0, 2] * sx)) > 0.1
-
-
-def test_scale_intrinsics_analytic_and_focal() -> None:
-    K = np.array([[100.0, 2.0, 31.5], [0.0, 90.0, 23.5], [0.0, 0.0, 1.0]])
-    K2 = scale_intrinsics(K, (48, 64), (24, 16))
-    np.testing.assert_allclose(K2[0], [25.0, 0.5, (31.5 + 0.5) * 0.25 - 0.5])
-    np.testing.assert_allclose(K2[1], [0.0, 45.0, (23.5 + 0.5) * 0.5 - 0.5])
-    np.testing.assert_array_equal(K2[2], [0, 0, 1])
-    np.testing.assert_allclose(scale_intrinsics(K, (48, 64), (48, 64)), K)
-    with pytest.raises(ValueError, match="3, 3"):
-        scale_intrinsics(np.eye(4), (1, 1), (1, 1))
 
 
 @pytest.mark.parametrize("dst_hw", [(12, 16), (8, 10), (9, 13), (48, 64), (30, 41)])

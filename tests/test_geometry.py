@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
+from thermodepth.camera import backproject, project
 from thermodepth.geometry import (
-    backproject,
     depth_consistency_warp,
     euler2mat,
     inverse_warp,
@@ -18,7 +18,6 @@ from thermodepth.geometry import (
     invert_transform,
     mat2pose_vec,
     pose_vec2mat,
-    project,
     relative_pose,
 )
 
@@ -82,7 +81,7 @@ def test_projection_matches_independent_numpy() -> None:
     K = intrinsics(b, h, w, f=30.0)
     vec = torch.randn(b, 6) * 0.1
     T = pose_vec2mat(vec)
-    pixels, z = project(backproject(depth, torch.linalg.inv(K)), K, T)
+    pixels, z = project(backproject(depth, torch.linalg.inv(K)), K @ T[:, :3])
     for i in range(b):
         Ki, Ti = K[i].numpy().astype(np.float64), T[i].numpy().astype(np.float64)
         for v, u in [(0, 0), (2, 3), (4, 6)]:

@@ -31,7 +31,7 @@ from thermodepth.synth.radiometry import (
     response_slope,
     temperature_to_counts,
 )
-from thermodepth.synth.render import _camera_rays, render_view
+from thermodepth.synth.render import camera_rays, render_view
 from thermodepth.synth.sensor import expose
 from thermodepth.synth.sequences import space_seed
 from thermodepth.synth.spaces import indoor_space
@@ -539,7 +539,7 @@ def test_condition_changes_temperatures_only() -> None:
     lit = plan_sequence("indoor_robust_global", params)
     for other in ("indoor_unstable_dark", "indoor_robust_varying"):
         scene = plan_sequence(other, params).scene
-        rays = _camera_rays(lit.K, lit.shape)
+        rays = camera_rays(lit.K, lit.shape)
         lamps = np.array([label == "lamp" for label in lit.scene.labels])
         # the sequence's own poses, and one looking straight up at each lamp that differs
         off = lamps & (scene.halo_gain == 1)
@@ -569,7 +569,7 @@ def test_condition_changes_temperatures_only() -> None:
     assert dark.ambient < lit.scene.ambient  # "dark": lamps off and a bit colder
     day = plan_sequence("outdoor_robust_day1", params)
     night = plan_sequence("outdoor_robust_night1", params).scene
-    rays = _camera_rays(day.K, day.shape)
+    rays = camera_rays(day.K, day.shape)
     t_day, d_day = render_view(day.scene, day.poses[0], day.K, rays, 100.0)
     t_night, d_night = render_view(night, day.poses[0], day.K, rays, 100.0)
     assert np.array_equal(d_day, d_night)
@@ -612,7 +612,7 @@ def test_gt_depth_keeps_clear_of_the_camera_over_whole_sequences() -> None:
     params = dataclasses.replace(load_params(ROOT / "params.yaml").synth, height=24, width=32)
     for name in ("indoor_aggresive_global", "indoor_unstable_local", "indoor_val2"):
         plan = plan_sequence(name, params)
-        rays = _camera_rays(plan.K, plan.shape)
+        rays = camera_rays(plan.K, plan.shape)
         nearest = np.inf
         for pose in plan.poses:
             _, depth = render_view(plan.scene, pose, plan.K, rays, 20.0)

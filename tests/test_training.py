@@ -132,12 +132,6 @@ def test_window_intrinsics_follow_the_pixels(flip: bool) -> None:
         np.testing.assert_allclose(K2[1, 1] * ray_y + K2[1, 2], v, atol=tol)
 
 
-def test_flip_intrinsics_is_an_involution() -> None:
-    K = _K()
-    np.testing.assert_allclose(ds.flip_intrinsics(ds.flip_intrinsics(K, 56), 56), K)
-    assert ds.flip_intrinsics(K, 56)[0, 2] == pytest.approx(55 - 27.5)
-
-
 def test_draw_window_bounds() -> None:
     aug = ds.Augmentation(48, 64, flip=True, max_scale_crop=0.15)
     flips = []

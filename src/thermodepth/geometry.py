@@ -7,11 +7,10 @@ Conventions (docs/architecture.md):
   (``world_T_cam``), so ``ref_T_tgt = inv(world_T_ref) @ world_T_tgt`` (:func:`relative_pose`).
 - A pose vector is ``[tx, ty, tz, rx, ry, rz]``: translation, then Euler angles with
   ``R = Rx(rx) @ Ry(ry) @ Rz(rz)`` — SC-SfMLearner's ``pose_vec2mat``/``euler2mat``.
-- Intrinsics ``K`` are in pixels with pixel centres at integer coordinates, so pixel ``u`` maps
-  to the normalized sampling coordinate ``2u / (W - 1) - 1`` with ``align_corners=True``.
-  (Upstream uses that normalization with ``align_corners=False``, which samples half a pixel
-  off and slightly rescaled; here an identity pose reproduces the image exactly. A deliberate
-  deviation, kept whatever ``loss.out_of_view`` says; docs/upstream.md.)
+- Intrinsics, pixel centres, projection and the ``grid_sample`` normalization
+  (``align_corners=True``) are :mod:`thermodepth.camera`'s: an identity pose reproduces the
+  image exactly (upstream samples with ``align_corners=False``, half a pixel off; a deliberate
+  deviation, kept whatever ``loss.out_of_view`` says; docs/upstream.md).
 - Samples of points that are not valid (outside the ref image or behind its camera), i.e.
   ``out_of_view``: ``"blend"`` keeps what bilinear ``grid_sample`` gives there (up to one pixel
   beyond the border a blend of the border pixel and the padding, with a gradient w.r.t. the
@@ -44,26 +43,20 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from thermodepth.camera import (
+    MIN_PROJECTED_DEPTH,
+    backproject,
+    pixel_grid,
+    pixels_to_grid,
+    project,
+)
+from thermodepth.shapes import check_shape
+
 PaddingMode = Literal["zeros", "border"]
 OutOfView = Literal["blend", "zero"]
 
-# Points closer than this to the reference camera plane (metres) are not projectable; the
-# division uses the same floor (SC-SfMLearner's cam2pixel clamps Z at 1e-3).
-MIN_PROJECTED_DEPTH = 1e-3
 # A projection counts as inside the image up to this many pixels beyond the outer pixel centres.
 VALID_TOLERANCE_PX = 1e-3
-
-
-def check_shape(name: str, x: Tensor, shape: tuple[int | None, ...]) -> None:
-    """Raise ValueError unless ``x`` has ``len(shape)`` dims and matches every non-None size.
-
-    Example: ``check_shape("depth", depth, (None, 1, None, None))`` for ``[B, 1, H, W]``.
-    """
-    if x.dim() != len(shape) or any(
-        s is not None and s != d for s, d in zip(shape, x.shape, strict=True)
-    ):
-        want = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
-        raise ValueError(f"{name}: expected shape {want}, got {list(x.shape)}")
 
 
 def euler2mat(angles: Tensor) -> Tensor:
@@ -186,69 +179,11 @@ def relative_pose(world_T_tgt: Tensor, world_T_ref: Tensor) -> Tensor:
     return invert_transform(world_T_ref) @ _as_4x4("world_T_tgt", world_T_tgt)
 
 
-def pixel_grid(height: int, width: int, like: Tensor) -> Tensor:
-    """Homogeneous pixel coordinates ``[3, H, W]`` (u, v, 1), pixel centres at integers."""
-    v, u = torch.meshgrid(
-        torch.arange(height, device=like.device, dtype=like.dtype),
-        torch.arange(width, device=like.device, dtype=like.dtype),
-        indexing="ij",
-    )
-    return torch.stack([u, v, torch.ones_like(u)], dim=0)
-
-
-def backproject(depth: Tensor, K_inv: Tensor) -> Tensor:
-    """Back-project every pixel with its depth: ``X = D(p) · K⁻¹ p``.
-
-    Args:
-        depth: ``[B, 1, H, W]`` z-depth (metres).
-        K_inv: ``[B, 3, 3]`` inverse intrinsics.
-
-    Returns:
-        ``[B, 3, H, W]`` points in that camera's frame.
-    """
-    check_shape("depth", depth, (None, 1, None, None))
-    b, _, h, w = depth.shape
-    check_shape("K_inv", K_inv, (b, 3, 3))
-    rays = (K_inv @ pixel_grid(h, w, depth).view(1, 3, -1)).view(b, 3, h, w)
-    return rays * depth
-
-
-def project(points: Tensor, K: Tensor, ref_T_tgt: Tensor) -> tuple[Tensor, Tensor]:
-    """Project tgt-frame points into the ref image with ``K [R | t]``.
-
-    Args:
-        points: ``[B, 3, H, W]`` points in the tgt camera frame.
-        K: ``[B, 3, 3]`` intrinsics of the ref camera (pixels).
-        ref_T_tgt: ``[B, 3, 4]`` or ``[B, 4, 4]``.
-
-    Returns:
-        ``pixels`` ``[B, H, W, 2]`` ref-image coordinates (u, v) in pixels, and ``z``
-        ``[B, 1, H, W]`` depth of the points in the ref camera frame (unclamped).
-    """
-    check_shape("points", points, (None, 3, None, None))
-    b, _, h, w = points.shape
-    check_shape("K", K, (b, 3, 3))
-    ref_T_tgt = _as_4x4("ref_T_tgt", ref_T_tgt)
-    if ref_T_tgt.shape[0] != b:
-        raise ValueError(f"ref_T_tgt: expected batch {b}, got {ref_T_tgt.shape[0]}")
-    proj = K @ ref_T_tgt[:, :3, :]  # [B, 3, 4] = K [R | t]
-    cam = proj[:, :, :3] @ points.reshape(b, 3, -1) + proj[:, :, 3:]  # [B, 3, HW]
-    z = cam[:, 2:3]
-    uv = cam[:, :2] / z.clamp(min=MIN_PROJECTED_DEPTH)
-    return uv.transpose(1, 2).reshape(b, h, w, 2), z.reshape(b, 1, h, w)
-
-
-def _to_grid(pixels: Tensor, height: int, width: int) -> Tensor:
-    """Pixel coordinates ``[B, H, W, 2]`` → grid_sample coordinates for ``align_corners=True``."""
-    scale = pixels.new_tensor([2.0 / max(width - 1, 1), 2.0 / max(height - 1, 1)])
-    return pixels * scale - 1.0
-
-
 def _valid_mask(grid: Tensor, z: Tensor, height: int, width: int) -> Tensor:
     """``[B, 1, H, W]`` float: inside the ref image (bilinear support), in front of its camera."""
     # Border pixels reprojected by an identity pose land at ±(1 + ε) from round-off; accept
     # VALID_TOLERANCE_PX of a pixel beyond the outer pixel centres (padding weight ≤ 1e-3).
-    tol = grid.new_tensor([2.0 / max(width - 1, 1), 2.0 / max(height - 1, 1)]) * VALID_TOLERANCE_PX
+    tol = pixel_grid(height, width, grid.device, grid.dtype).normalize * VALID_TOLERANCE_PX
     inside = (grid.abs() <= 1.0 + tol).all(dim=-1)
     return (inside.unsqueeze(1) & (z > MIN_PROJECTED_DEPTH)).to(z.dtype)
 
@@ -258,9 +193,12 @@ def _warp_grid(tgt_depth: Tensor, ref_T_tgt: Tensor, K: Tensor) -> tuple[Tensor,
     check_shape("tgt_depth", tgt_depth, (None, 1, None, None))
     b, _, h, w = tgt_depth.shape
     check_shape("K", K, (b, 3, 3))
+    ref_T_tgt = _as_4x4("ref_T_tgt", ref_T_tgt)
+    if ref_T_tgt.shape[0] != b:
+        raise ValueError(f"ref_T_tgt: expected batch {b}, got {ref_T_tgt.shape[0]}")
     points = backproject(tgt_depth, torch.linalg.inv(K))
-    pixels, z = project(points, K, ref_T_tgt)
-    grid = _to_grid(pixels, h, w)
+    pixels, z = project(points, K @ ref_T_tgt[:, :3, :])  # P = K [R | t]
+    grid = pixels_to_grid(pixels, h, w)
     return grid, _valid_mask(grid, z, h, w), z
 
 

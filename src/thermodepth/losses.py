@@ -47,8 +47,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from thermodepth.geometry import check_shape, depth_consistency_warp, pose_vec2mat
+from thermodepth.geometry import depth_consistency_warp, pose_vec2mat
 from thermodepth.params import ImageNormalization, LossParams
+from thermodepth.shapes import check_shape
 
 # SSIM stabilizers for images in [0, 1] (Wang et al. 2004; Monodepth2: (0.01·L)², (0.03·L)², L=1).
 SSIM_C1 = 0.01**2

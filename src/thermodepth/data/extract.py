@@ -5,7 +5,7 @@ Per sequence (in parallel, one process per sequence):
 * frames are subsampled by upstream's speed rule (:func:`select_frames`);
 * thermal frames are resized to ``(extract.height, extract.width)`` with
   :func:`thermodepth.data.preprocess.resize_thermal`, intrinsics scaled with
-  :func:`thermodepth.data.resample.scale_intrinsics`, GT depth carried with the masked nearest
+  :func:`thermodepth.camera.scale_intrinsics`, GT depth carried with the masked nearest
   :func:`thermodepth.data.resample.resize_depth`;
 * kept frames keep their original six-digit stems; ``poses_T.txt`` row ``i`` is the ``i``-th kept
   frame; ``cam_T.txt`` is the scaled 3×3 ``K``.
@@ -31,6 +31,7 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
+from thermodepth.camera import scale_intrinsics
 from thermodepth.config import to_dict
 from thermodepth.data import layout, processed, raw, splits
 from thermodepth.data.files import (
@@ -40,7 +41,7 @@ from thermodepth.data.files import (
     read_thermal_png,
 )
 from thermodepth.data.preprocess import resize_thermal
-from thermodepth.data.resample import resize_depth, scale_intrinsics
+from thermodepth.data.resample import resize_depth
 from thermodepth.fileio import atomic_dir, check_disjoint, write_json, write_text
 from thermodepth.parallel import run_jobs
 from thermodepth.params import ExtractParams

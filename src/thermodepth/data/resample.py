@@ -1,44 +1,12 @@
-"""Resampling that must stay consistent with :func:`thermodepth.data.preprocess.resize_thermal`:
-intrinsics of a resized image and GT depth carried to the same size.
-
-Pixel convention (docs/architecture.md): pixel centres at integer coordinates, so pixel ``(u, v)``
-covers ``[u - 0.5, u + 0.5] x [v - 0.5, v + 0.5]``. Resizing ``W → W'`` maps a source coordinate
-``u`` to ``u' = s (u + 0.5) - 0.5`` with ``s = W'/W`` — the mapping OpenCV's ``resize`` uses for
-both area and bilinear interpolation. Hence ``fx' = s fx`` and ``cx' = s (cx + 0.5) - 0.5``.
-Upstream (ThermalMonoDepth's ``get_P_rect``) scales ``cx' = s cx``, which is exact only for the
-corner-at-0 convention; at 640→320 the two differ by 0.25 px.
+"""GT depth carried to the size of a resized image, consistent with
+:func:`thermodepth.data.preprocess.resize_thermal` and
+:func:`thermodepth.camera.scale_intrinsics`: the pixel mapping of a resize (pixel centres at
+integers, ``u' = s (u + 0.5) - 0.5``) is :mod:`thermodepth.camera`'s.
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-
-def scale_intrinsics(K: np.ndarray, src_hw: tuple[int, int], dst_hw: tuple[int, int]) -> np.ndarray:
-    """Intrinsics of an image resized from ``src_hw = (H, W)`` to ``dst_hw = (H', W')``.
-
-    Args:
-        K: ``[3, 3]`` pinhole intrinsics at ``src_hw``.
-
-    Returns:
-        float64 ``[3, 3]``: row 0 (fx, skew, cx) scaled by ``W'/W``, row 1 (fy, cy) by ``H'/H``,
-        with the half-pixel shift of the integer-centre convention (module docstring).
-
-    Example:
-        >>> K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
-        >>> scale_intrinsics(K, (48, 64), (24, 32))[:2, 2].tolist()
-        [15.5, 11.5]
-    """
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3):
-        raise ValueError(f"scale_intrinsics: expected K [3, 3], got shape {K.shape}")
-    (h, w), (h2, w2) = src_hw, dst_hw
-    if min(h, w, h2, w2) <= 0:
-        raise ValueError(f"scale_intrinsics: sizes must be positive, got {src_hw} → {dst_hw}")
-    sx, sy = w2 / w, h2 / h
-    # u' = sx (u + 0.5) - 0.5 applied to u = fx X/Z + s Y/Z + cx, likewise for v.
-    A = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
-    return A @ K
 
 
 def _axis_candidates(n_src: int, n_dst: int) -> list[np.ndarray]:
@@ -76,7 +44,8 @@ def resize_depth(depth: np.ndarray, height: int, width: int) -> np.ndarray:
     centre among those its footprint covers (see :func:`_axis_candidates`), and 0 if the whole
     footprint is invalid. No two depths are ever averaged, so no value is made up across an
     invalid hole or a depth discontinuity; every output value is one of the input values.
-    Geometry follows the same pixel mapping as ``resize_thermal`` and :func:`scale_intrinsics`.
+    Geometry follows the same pixel mapping as ``resize_thermal`` and
+    :func:`thermodepth.camera.scale_intrinsics`.
 
     Returns:
         float32 ``[height, width]``.

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from thermodepth.camera import centred_intrinsics, project_points, unit_depth_rays
 from thermodepth.params import SynthParams
 from thermodepth.synth.radiometry import temperature_to_counts
 from thermodepth.synth.scenes import FIRST_BOX_ID, GROUND_ID, Scene, build_indoor, build_outdoor
@@ -91,9 +92,8 @@ class SequencePlan:
 
 def intrinsics(height: int, width: int) -> np.ndarray:
     """Pinhole ``K`` ``[3, 3]``: square pixels, :data:`HFOV_DEG` across the width, principal
-    point at the image centre ``((W-1)/2, (H-1)/2)`` (pixel centres at integer coordinates)."""
-    f = width / (2.0 * np.tan(np.deg2rad(HFOV_DEG) / 2))
-    return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
+    point at the image centre (:func:`thermodepth.camera.centred_intrinsics`)."""
+    return centred_intrinsics(width / (2.0 * np.tan(np.deg2rad(HFOV_DEG) / 2)), height, width)
 
 
 def _rng(seed: int, *key: int) -> np.random.Generator:
@@ -159,7 +159,7 @@ def plan_sequence(name: str, params: SynthParams, num_frames: int | None = None)
 def iter_frames(plan: SequencePlan) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Render the planned frames one at a time: ``(raw uint16 [H, W], depth float32 [H, W],
     temperature float32 [H, W])``. Frame ``i``'s noise comes from its own generator."""
-    rays_cam = _camera_rays(plan.K, plan.shape)
+    rays_cam = camera_rays(plan.K, plan.shape)
     for i, (t, pose) in enumerate(zip(plan.times, plan.poses, strict=True)):
         temp, depth = render_view(plan.scene, pose, plan.K, rays_cam, plan.depth_range)
         raw = expose(
@@ -201,14 +201,10 @@ def render_sequence(name: str, params: SynthParams, num_frames: int | None = Non
     )
 
 
-def _camera_rays(K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """float32 ``[2, H, W]`` x and y of the directions ``K⁻¹ [u, v, 1]ᵀ`` (z = 1) through pixel
-    centres."""
-    h, w = shape
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    x = (u - K[0, 2]) / K[0, 0]
-    y = (v - K[1, 2]) / K[1, 1]
-    return np.stack([x, y]).astype(np.float32)
+def camera_rays(K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """float32 ``[2, H, W]``: :func:`thermodepth.camera.unit_depth_rays` (x and y of
+    ``K⁻¹ [u, v, 1]ᵀ``, z = 1, through pixel centres) at the renderer's precision."""
+    return unit_depth_rays(K, *shape).astype(np.float32)
 
 
 def render_view(
@@ -217,7 +213,7 @@ def render_view(
     """Scene temperature and z-depth seen from camera-to-world ``pose [3, 4]``.
 
     Args:
-        rays_cam: ``[2, H, W]`` from :func:`_camera_rays` (camera-frame x, y at z = 1).
+        rays_cam: ``[2, H, W]`` from :func:`camera_rays` (camera-frame x, y at z = 1).
 
     Returns:
         ``(temperature float32 [H, W] in K, depth float32 [H, W] in m, 0 = no measurement)``.
@@ -276,14 +272,12 @@ def _cast(
     return best, ids
 
 
-def _project_bounds(
-    cam: np.ndarray, K: np.ndarray, shape: tuple[int, int]
+def _pixel_block(
+    u: np.ndarray, v: np.ndarray, shape: tuple[int, int]
 ) -> tuple[int, int, int, int] | None:
-    """Pixel block ``(v0, v1, u0, u1)`` covering camera-frame points ``cam [P, 3]`` (all in
-    front of the camera), clipped to the image; None if it is empty."""
+    """Pixel block ``(v0, v1, u0, u1)`` covering the projections ``(u, v)`` ``[P]`` of points
+    (all in front of the camera), clipped to the image; None if it is empty."""
     h, w = shape
-    u = K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]
-    v = K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]
     u0, u1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())) + 1, w)
     v0, v1 = max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())) + 1, h)
     if u0 >= u1 or v0 >= v1:
@@ -306,18 +300,13 @@ def _box_blocks(
     z = cam[..., 2]
     front = np.all(z > NEAR_M, axis=1)
     full = scene.interior | (~front & np.any(z > NEAR_M, axis=1))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = K[0, 0] * cam[..., 0] / z + K[0, 2]
-        v = K[1, 1] * cam[..., 1] / z + K[1, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):  # corners behind: not used below
+        u, v = project_points(K, cam)
     out: list[tuple[int, tuple[int, int, int, int]]] = []
     for m in np.flatnonzero(front | full):
-        if full[m]:
-            out.append((int(m), (0, h, 0, w)))
-            continue
-        u0, u1 = max(int(np.floor(u[m].min())), 0), min(int(np.ceil(u[m].max())) + 1, w)
-        v0, v1 = max(int(np.floor(v[m].min())), 0), min(int(np.ceil(v[m].max())) + 1, h)
-        if u0 < u1 and v0 < v1:
-            out.append((int(m), (v0, v1, u0, u1)))
+        block = (0, h, 0, w) if full[m] else _pixel_block(u[m], v[m], shape)
+        if block is not None:
+            out.append((int(m), block))
     return out
 
 
@@ -389,7 +378,8 @@ def _shade(
         cam = (cube - origin) @ R
         if np.all(cam[:, 2] <= NEAR_M):
             continue
-        block = (0, h, 0, w) if np.any(cam[:, 2] <= NEAR_M) else _project_bounds(cam, K, (h, w))
+        straddles = np.any(cam[:, 2] <= NEAR_M)
+        block = (0, h, 0, w) if straddles else _pixel_block(*project_points(K, cam), (h, w))
         if block is None:
             continue
         sl = (slice(block[0], block[1]), slice(block[2], block[3]))

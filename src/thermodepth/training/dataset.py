@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 import torch
 
+from thermodepth.camera import crop_intrinsics, flip_intrinsics, scale_intrinsics
 from thermodepth.data.preprocess import raw_to_input, resize_thermal
 from thermodepth.data.processed import ProcessedSequence, load_sequence
 from thermodepth.mapcache import MappingCache
@@ -96,36 +97,6 @@ class Augmentation:
     enabled: bool = True
 
 
-def flip_intrinsics(K: np.ndarray, width: int) -> np.ndarray:
-    """K after a horizontal flip of a ``width``-pixel image: ``c_x ← (width − 1) − c_x``.
-
-    Pixel centres sit at integer coordinates (docs/architecture.md), so column ``x`` moves to
-    ``width − 1 − x``; upstream's ``w − c_x`` assumes pixel *edges* at integers (half a pixel off).
-    """
-    out = K.copy()
-    out[0, 2] = (width - 1) - out[0, 2]
-    return out
-
-
-def crop_resize_intrinsics(
-    K: np.ndarray, x0: int, y0: int, crop_w: int, crop_h: int, width: int, height: int
-) -> np.ndarray:
-    """K after cropping the window ``[y0:y0+crop_h, x0:x0+crop_w]`` and resizing it to
-    ``(height, width)``: shift the principal point, then scale about pixel edges
-    (``c' = (c + ½)·s − ½``, ``f' = f·s``), the convention of ``cv2.resize``.
-    """
-    sx, sy = width / crop_w, height / crop_h
-    out = K.astype(np.float64).copy()
-    out[0, 2] -= x0
-    out[1, 2] -= y0
-    out[0, 0] *= sx
-    out[0, 1] *= sx
-    out[1, 1] *= sy
-    out[0, 2] = (out[0, 2] + 0.5) * sx - 0.5
-    out[1, 2] = (out[1, 2] + 0.5) * sy - 0.5
-    return out
-
-
 @dataclass(frozen=True)
 class CropWindow:
     """The random part of one sample's augmentation."""
@@ -177,12 +148,12 @@ def apply_window(
 def window_intrinsics(
     K: np.ndarray, window: CropWindow, src_w: int, height: int, width: int
 ) -> np.ndarray:
-    """The intrinsics matching :func:`apply_window` (flip first, then crop and resize)."""
+    """The intrinsics matching :func:`apply_window`: flip, crop, then resize the crop to
+    ``(height, width)`` (:mod:`thermodepth.camera`); float64 ``[3, 3]``."""
     if window.flip:
         K = flip_intrinsics(K, src_w)
-    return crop_resize_intrinsics(
-        K, window.x0, window.y0, window.crop_w, window.crop_h, width, height
-    )
+    K = crop_intrinsics(K, window.x0, window.y0)
+    return scale_intrinsics(K, (window.crop_h, window.crop_w), (height, width))
 
 
 class GroupDataset(torch.utils.data.Dataset):
