@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +21,8 @@ from thermodepth.geometry import (
     pose_vec2mat,
     relative_pose,
 )
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def intrinsics(batch: int, h: int, w: int, f: float = 50.0, dtype=torch.float32) -> torch.Tensor:
@@ -204,7 +207,7 @@ def test_gt_depth_and_pose_reconstruct_synthetic_frame(name: str) -> None:
     from thermodepth.params import load_params
     from thermodepth.synth import render_sequence
 
-    synth = dataclasses.replace(load_params().synth, height=64, width=80)
+    synth = dataclasses.replace(load_params(ROOT / "params.yaml").synth, height=64, width=80)
     seq = render_sequence(name, synth, num_frames=9)
     frames = torch.from_numpy(seq.frames.astype(np.float64)).unsqueeze(1)
     frames = (frames - frames.min()) / (frames.max() - frames.min())  # a [0, 1] loss image

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,6 +26,8 @@ from thermodepth.losses import (
 )
 from thermodepth.params import LossParams, load_params
 
+ROOT = Path(__file__).resolve().parents[1]
+
 
 @pytest.fixture(autouse=True)
 def _seed() -> None:
@@ -36,7 +39,7 @@ def params() -> LossParams:
     """The paper-faithful loss (Eq. 3-9 as written); the default params.yaml is the official
     code's signal, whose switches the tests below set explicitly where they test them."""
     return dataclasses.replace(
-        load_params().loss,
+        load_params(ROOT / "params.yaml").loss,
         lambda_sm=0.1,
         mean_over="valid_points",
         image_normalization="unit",
