@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Callable
+from functools import partial
 
 import cv2
 import numpy as np
@@ -108,6 +109,10 @@ def reference_upstream_torch(frames: np.ndarray, n_bins: int, clahe: cv2.CLAHE) 
     return np.stack(out)
 
 
+def _clahe_each(clahe: cv2.CLAHE, frames: np.ndarray) -> list[np.ndarray]:
+    return [clahe.apply(im) for im in frames]
+
+
 def _best_times(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
     """Best (minimum) seconds per call of each function, measured interleaved."""
     samples: dict[str, list[float]] = {name: [] for name in fns}
@@ -140,16 +145,16 @@ def main() -> None:
         # decoder, i.e. cache-warm).
         t = _best_times(
             {
-                "reference": lambda n=n_bins: reference_upstream_torch(frames, n, clahe),
-                "ref-numpy": lambda n=n_bins: reference_upstream(frames, n, clahe),
+                "reference": partial(reference_upstream_torch, frames, n_bins, clahe),
+                "ref-numpy": partial(reference_upstream, frames, n_bins, clahe),
             },
             max(3, args.repeats // 5),
         )
         t |= _best_times(
             {
-                "ours": lambda n=n_bins: map_group(frames, n, CLIP_LIMIT, TILE_GRID),
-                "tctr": lambda n=n_bins: rearrange_group_uint8(frames, n),
-                "clahe": lambda m=mapped: [clahe.apply(im) for im in m],
+                "ours": partial(map_group, frames, n_bins, CLIP_LIMIT, TILE_GRID),
+                "tctr": partial(rearrange_group_uint8, frames, n_bins),
+                "clahe": partial(_clahe_each, clahe, mapped),
             },
             args.repeats,
         )

@@ -17,8 +17,12 @@ import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # cv2 is imported where a video is opened (`thermodepth --help` stays fast)
+    import cv2
 
 VIDEO_SUFFIXES = (".mkv", ".avi", ".mp4", ".mov", ".webm")
 INFER_WRITER = "infer"  # the marker atomic_dir leaves in --output (thermodepth.fileio)
@@ -71,7 +75,7 @@ class FrameSource:
                 yield frame_name(i + 1), frame
 
 
-def _open_video(path: Path) -> object:
+def _open_video(path: Path) -> cv2.VideoCapture:
     import cv2
 
     # FFmpeg and OpenCV print warnings of their own; the user gets our one line instead.
@@ -103,12 +107,12 @@ def _video_frames(path: Path) -> Iterator[np.ndarray]:
     cap = _open_video(path)
     try:
         while True:
-            ok, frame = cap.read()  # type: ignore[attr-defined]
+            ok, frame = cap.read()
             if not ok:
                 return
             yield _check_raw(frame, str(path))
     finally:
-        cap.release()  # type: ignore[attr-defined]
+        cap.release()
 
 
 def open_source(path: str | Path) -> FrameSource:
@@ -152,8 +156,8 @@ def open_source(path: str | Path) -> FrameSource:
         import cv2
 
         cap = _open_video(path)
-        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))  # type: ignore[attr-defined]
-        cap.release()  # type: ignore[attr-defined]
+        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        cap.release()
         return FrameSource(path, "video", max(count, 1))
     raise ValueError(
         f"{path}: unsupported input (expected a folder of 16-bit PNGs, a .npy stack or a video "

@@ -26,11 +26,14 @@ import types
 import typing
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
+from typing import TYPE_CHECKING, Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 import yaml
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 # Bounds on YAML read from user files (params, profiles, calibration). A real params.yaml is
 # ~10 KB with ~200 values; an alias bomb ("billion laughs") is a few hundred bytes that expand
@@ -79,7 +82,7 @@ def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool
 
 _StrictLoader.add_constructor(
     yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG,
-    _construct_mapping,  # type: ignore[arg-type]
+    _construct_mapping,
 )
 
 
@@ -170,7 +173,7 @@ def _convert(tp: Any, value: Any, source: str, key: str) -> Any:
         if value not in args:
             _fail(source, key, f"must be one of {list(args)}, got {short_repr(value)}")
         return value
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return from_mapping(tp, value, source=source, prefix=key)
     if tp is bool:
         if not isinstance(value, bool):
@@ -232,7 +235,7 @@ def from_mapping(cls: type[T], data: Any, *, source: str, prefix: str) -> T:
         got = "an empty file" if data is None and not prefix else short_repr(data)
         _fail(source, prefix, f"expected a mapping of keys, got {got}")
     hints = get_type_hints(cls)
-    fields = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    fields = [f.name for f in dataclasses.fields(cls)]
     unknown = sorted(set(data) - set(fields))
     if unknown:
         key = f"{prefix}.{unknown[0]}" if prefix else str(unknown[0])

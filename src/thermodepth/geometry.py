@@ -288,10 +288,11 @@ def depth_consistency_warp(
     if out_of_view == "zero" and padding_mode != "zeros":
         raise ValueError(f"out_of_view='zero' needs padding_mode='zeros', got {padding_mode!r}")
     grid, valid, z = _warp_grid(tgt_depth, ref_T_tgt, K)
-    sample = {"padding_mode": padding_mode, "mode": "bilinear", "align_corners": True}
 
     def sample_at_grid(src: Tensor) -> Tensor:
-        out = F.grid_sample(src, grid, **sample)
+        out = F.grid_sample(
+            src, grid, mode="bilinear", padding_mode=padding_mode, align_corners=True
+        )
         if out_of_view == "zero":
             # where() passes no gradient to the discarded samples, so neither the coordinates
             # nor the depth and pose behind them get any from an invalid point.

@@ -216,7 +216,7 @@ class MappingCache:
         return {"root": self.root, "manifest": self.manifest}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__init__(state["root"], state["manifest"])  # type: ignore[misc]
+        MappingCache.__init__(self, state["root"], state["manifest"])
 
     @property
     def sequences(self) -> list[str]:
@@ -304,9 +304,13 @@ def open_cache(cache_dir: str | Path) -> MappingCache:
     frame_shape: tuple[int, ...] | None = None
     cache = MappingCache(root, manifest)
     for seq, entry in seqs.items():
-        if not isinstance(entry, dict) or entry.get("split") not in SPLITS:
+        if (
+            not isinstance(entry, dict)
+            or entry.get("split") not in SPLITS
+            or not isinstance(entry.get("groups"), int)
+        ):
             _fail(path, f"sequence {seq!r}: entry needs 'groups' and a split in {list(SPLITS)}")
-        n = entry.get("groups")
+        n = entry["groups"]
         for file in (root / f"{seq}.npy", root / f"{seq}.index.npy"):
             if not file.is_file():
                 _fail(file, "missing array of the mapping cache")

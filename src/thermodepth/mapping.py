@@ -293,7 +293,9 @@ def map_group(
 
 
 # --- baselines ------------------------------------------------------------------------------------
-def _scale_to_window(frames: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def _scale_to_window(
+    frames: np.ndarray, lo: np.ndarray | np.float64, hi: np.ndarray | np.float64
+) -> np.ndarray:
     """``clip((x − lo) / (hi − lo), 0, 1)`` as float32, zeros where ``hi == lo`` (broadcasting)."""
     values = frames.astype(np.float64)
     span = hi - lo

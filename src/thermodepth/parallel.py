@@ -35,13 +35,13 @@ def run_jobs(
     worker still writes into a temporary output directory when the caller removes it.
     ``fn`` and the jobs must be picklable (module-level function, plain data).
     """
-    results: list[R | None] = [None] * len(jobs)
+    results: dict[int, R] = {}
     with tqdm(total=len(jobs), desc=desc, unit=unit) as bar:
         if workers <= 1 or len(jobs) <= 1:
             for i, job in enumerate(jobs):
                 results[i] = fn(job)
                 bar.update()
-            return results  # type: ignore[return-value]
+            return [results[i] for i in range(len(jobs))]
         ctx = multiprocessing.get_context("spawn")
         pool = ProcessPoolExecutor(
             max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_init_worker
@@ -53,4 +53,4 @@ def run_jobs(
                 bar.update()
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
-    return results  # type: ignore[return-value]
+    return [results[i] for i in range(len(jobs))]

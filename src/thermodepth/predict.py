@@ -18,7 +18,7 @@ predict for every pair, :func:`constant_relative_poses` repeats it along a seque
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -27,7 +27,10 @@ from tqdm import tqdm
 from thermodepth.data.preprocess import raw_to_input, resize_thermal
 from thermodepth.geometry import pose_vec2mat
 from thermodepth.metrics import mean_rigid_motion
-from thermodepth.params import InputNormalization
+from thermodepth.params import InputNormalization, Params
+
+if TYPE_CHECKING:  # annotations only: predict does not need the model code to run
+    from thermodepth.models import DepthPoseNet
 
 POSE_BASELINES: tuple[str, ...] = ("static", "constant_velocity")
 """The pose baselines of :func:`pose_baseline_steps`, in report order."""
@@ -80,7 +83,7 @@ def prepare_inputs(
 
 
 @torch.no_grad()
-def depth_from_inputs(model: Any, inputs: torch.Tensor) -> torch.Tensor:
+def depth_from_inputs(model: DepthPoseNet, inputs: torch.Tensor) -> torch.Tensor:
     """Depth ``[B, 1, H, W]`` (= 1 / finest disparity) from network inputs ``[B, 1, H, W]``."""
     if inputs.ndim != 4 or inputs.shape[1] != 1:
         raise ValueError(f"depth_from_inputs: expected [B, 1, H, W], got {tuple(inputs.shape)}")
@@ -90,7 +93,11 @@ def depth_from_inputs(model: Any, inputs: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def predict_depth(
-    model: Any, raws: np.ndarray, params: Any, batch_size: int = 8, progress: bool = False
+    model: DepthPoseNet,
+    raws: np.ndarray,
+    params: Params,
+    batch_size: int = 8,
+    progress: bool = False,
 ) -> np.ndarray:
     """Predicted depth of raw frames at the model's resolution.
 
@@ -135,7 +142,11 @@ def _to_homogeneous(poses: np.ndarray) -> np.ndarray:
 
 @torch.no_grad()
 def consecutive_relative_poses(
-    model: Any, raws: np.ndarray, params: Any, batch_size: int = 8, progress: bool = False
+    model: DepthPoseNet,
+    raws: np.ndarray,
+    params: Params,
+    batch_size: int = 8,
+    progress: bool = False,
 ) -> np.ndarray:
     """Pose network output between consecutive frames, ``(i+1)_T_i`` for ``i = 0..N−2``.
 

@@ -14,14 +14,14 @@ from __future__ import annotations
 
 from typing import Any
 
-import mlflow.pyfunc
 import numpy as np
+from mlflow.pyfunc.model import PythonModel
 
 CHECKPOINT_ARTIFACT = "checkpoint"
 BATCH_SIZE = 8  # frames per forward pass: thermodepth infer's default
 
 
-class DepthModel(mlflow.pyfunc.PythonModel):
+class DepthModel(PythonModel):
     """pyfunc wrapper of a thermodepth checkpoint (artifact ``checkpoint``); CPU inference."""
 
     def load_context(self, context: Any) -> None:

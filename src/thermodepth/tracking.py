@@ -29,7 +29,7 @@ import time
 import warnings
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import yaml
@@ -427,12 +427,15 @@ class Run:
                     registered_model_name=name,
                 )
         finally:
-            mlflow.set_tracking_uri(pinned)
+            # None unpins (what the private variable holds when nothing was pinned); MLflow's
+            # annotation allows only a URI.
+            mlflow.set_tracking_uri(cast(str, pinned))
             if env is None:
                 os.environ.pop("MLFLOW_TRACKING_URI", None)
             else:
                 os.environ["MLFLOW_TRACKING_URI"] = env
         version = str(info.registered_model_version)
+        assert self._client is not None  # log_depth_model returns early without one
         self._client.set_registered_model_alias(name, MODEL_ALIAS, version)
         return f"models:/{name}/{version}"
 

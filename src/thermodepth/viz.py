@@ -77,7 +77,8 @@ def show_panel_row(
 ) -> None:
     """One row of an image grid: each RGB panel ``[H, W, 3]`` on its axis without ticks, column
     titles when given (the first row), the row label on the first axis."""
-    for ax, image, title in zip(axes, panels, titles or [None] * len(panels), strict=True):
+    column_titles: Sequence[str | None] = titles or [None] * len(panels)
+    for ax, image, title in zip(axes, panels, column_titles, strict=True):
         ax.imshow(image)
         ax.set_xticks([])
         ax.set_yticks([])

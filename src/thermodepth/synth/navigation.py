@@ -214,7 +214,9 @@ def fillet_path(
     for k in range(1, len(pts) - 1):
         turn = wrap_angle(heads[k] - heads[k - 1])
         if abs(turn) < 1e-9:
-            turns.append(0.0), radii.append(np.inf), tangents.append(0.0)
+            turns.append(0.0)
+            radii.append(np.inf)
+            tangents.append(0.0)
             continue
         half = np.tan(abs(turn) / 2)
         r = min(radius, 0.5 * min(lengths[k - 1], lengths[k]) / half)
@@ -223,8 +225,12 @@ def fillet_path(
             if np.all(space.at(arc) >= margin):
                 break
             r *= 0.5
-        turns.append(turn), radii.append(r), tangents.append(r * half)
-    turns.append(0.0), radii.append(np.inf), tangents.append(0.0)
+        turns.append(turn)
+        radii.append(r)
+        tangents.append(r * half)
+    turns.append(0.0)
+    radii.append(np.inf)
+    tangents.append(0.0)
 
     xs, zs, hs, rs = [], [], [], []
     heading = heads[0]
@@ -250,8 +256,10 @@ def fillet_path(
             hs.append(h)
             rs.append(np.full(n, r))
             heading += turn
-    xs.append(np.array([pts[-1][0]])), zs.append(np.array([pts[-1][1]]))
-    hs.append(np.array([heading])), rs.append(np.array([np.inf]))
+    xs.append(np.array([pts[-1][0]]))
+    zs.append(np.array([pts[-1][1]]))
+    hs.append(np.array([heading]))
+    rs.append(np.array([np.inf]))
     x, z = np.concatenate(xs), np.concatenate(zs)
     s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(z)))])
     return SampledPath(s, x, z, np.concatenate(hs), np.concatenate(rs))

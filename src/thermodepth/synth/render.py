@@ -251,16 +251,17 @@ def _cast(
     lo32, hi32 = scene.box_min.astype(np.float32), scene.box_max.astype(np.float32)
     for m, block in _box_blocks(scene, R, origin, K, (h, w)):
         sl = (slice(block[0], block[1]), slice(block[2], block[3]))
-        t_in = t_out = None
+        near, far = [], []
         with np.errstate(invalid="ignore"):
             for a in range(3):
                 iv = inv[a][sl]
                 t1 = (lo32[m, a] - o[a]) * iv
                 t2 = (hi32[m, a] - o[a]) * iv
                 # fmin/fmax ignore the NaN of 0·inf (a ray on a slab plane, parallel to it).
-                near, far = np.fmin(t1, t2), np.fmax(t1, t2)
-                t_in = near if t_in is None else np.fmax(t_in, near)
-                t_out = far if t_out is None else np.fmin(t_out, far)
+                near.append(np.fmin(t1, t2))
+                far.append(np.fmax(t1, t2))
+            t_in = np.fmax(np.fmax(near[0], near[1]), near[2])
+            t_out = np.fmin(np.fmin(far[0], far[1]), far[2])
         if scene.interior[m]:
             tt, hit = t_out, t_out > NEAR_M  # seen from inside: the exit point is the wall
         else:

@@ -200,7 +200,8 @@ class _Builder:
         win[FIRST_BOX_ID:] = np.asarray(self.windows, float).reshape(m, 3)
         # Texture waves: log-uniform wavelengths, isotropic directions, amplitudes normalized so
         # that the summed texture has unit standard deviation (scaled per surface by texture_amp).
-        lam = np.exp(self.rng.uniform(*np.log(WAVELENGTH_RANGE_M), N_WAVES))
+        log_lo, log_hi = np.log(WAVELENGTH_RANGE_M)
+        lam = np.exp(self.rng.uniform(log_lo, log_hi, N_WAVES))
         direction = self.rng.normal(size=(N_WAVES, 3))
         direction /= np.linalg.norm(direction, axis=1, keepdims=True)
         wave_vec = direction * (2 * np.pi / lam)[:, None]

@@ -95,7 +95,7 @@ def expose(counts: np.ndarray, sensor: Sensor, t: float, rng: np.random.Generato
     """
     if counts.shape != sensor.offset.shape:
         raise ValueError(f"expose: counts {counts.shape} vs sensor {sensor.offset.shape}")
-    img = counts.astype(np.float32)
+    img: np.ndarray = counts.astype(np.float32)
     if sensor.blur_sigma > 0:
         img = cv2.GaussianBlur(img, (0, 0), sensor.blur_sigma, borderType=cv2.BORDER_REFLECT)
     # A flat-field correction at the ambient level zeroes the gain error there; away from it

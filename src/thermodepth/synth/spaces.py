@@ -94,6 +94,20 @@ class Part:
     side: float = 0.0
     window: tuple[float, float] = (1.0, 1.0)
 
+    def halo_centre(self) -> tuple[float, float, float]:
+        """:attr:`halo`, of a part that has one (lamps, monitors, radiators, engines)."""
+        if self.halo is None:
+            raise ValueError(f"a {self.kind} part without a heat halo centre")
+        return self.halo
+
+
+def _corners(
+    lo: tuple[float, ...], hi: tuple[float, ...]
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Min and max corner of the box spanned by two opposite corners, as float triples."""
+    a, b = np.minimum(lo, hi), np.maximum(lo, hi)
+    return (float(a[0]), float(a[1]), float(a[2])), (float(b[0]), float(b[1]), float(b[2]))
+
 
 @dataclass(frozen=True)
 class IndoorSpace:
@@ -192,9 +206,13 @@ def _indoor_layout(
     doors = (u(2.2, 3.5), length - u(2.2, 3.5))  # doorway centres (z) in the partition
     parts: list[Part] = []
 
-    def add(kind: str, lo: tuple, hi: tuple, halo: tuple | None = None) -> None:
-        lo_a, hi_a = np.minimum(lo, hi), np.maximum(lo, hi)
-        parts.append(Part(kind, tuple(map(float, lo_a)), tuple(map(float, hi_a)), halo))
+    def add(
+        kind: str,
+        lo: tuple[float, ...],
+        hi: tuple[float, ...],
+        halo: tuple[float, float, float] | None = None,
+    ) -> None:
+        parts.append(Part(kind, *_corners(lo, hi), halo))
 
     # Shell: floor, ceilings, outer walls, the partition with two doorways and their lintels.
     add("floor", (-t, 0.0, -t), (xc1 + t, t, length + t))
@@ -385,9 +403,15 @@ def _street_layout(g: np.random.Generator, road: float, length: float) -> list[P
     u = g.uniform
     parts: list[Part] = []
 
-    def add(kind: str, lo: tuple, hi: tuple, side: float, **kw: object) -> None:
-        lo_a, hi_a = np.minimum(lo, hi), np.maximum(lo, hi)
-        parts.append(Part(kind, tuple(map(float, lo_a)), tuple(map(float, hi_a)), side=side, **kw))
+    def add(
+        kind: str,
+        lo: tuple[float, ...],
+        hi: tuple[float, ...],
+        side: float,
+        halo: tuple[float, float, float] | None = None,
+        window: tuple[float, float] = Part.window,
+    ) -> None:
+        parts.append(Part(kind, *_corners(lo, hi), halo=halo, side=side, window=window))
 
     for side in (-1.0, 1.0):
         z = 0.0
@@ -469,14 +493,14 @@ def _indoor_scene(space: IndoorSpace, condition: str) -> Scene:
             temp = on_temp if on else ambient + off_dt
             b.box(p.lo, p.hi, temp, k, tex=0.4, hot=on)
             if on:
-                b.halo(p.halo, LAMP_HALO * (temp - ambient), 0.45)
+                b.halo(p.halo_centre(), LAMP_HALO * (temp - ambient), 0.45)
         elif k == "monitor":
             temp = u(*MONITOR_K)
             b.box(p.lo, p.hi, temp, k, tex=0.3, hot=True)
-            b.halo(p.halo, 0.15 * (temp - ambient), 0.3)
+            b.halo(p.halo_centre(), 0.15 * (temp - ambient), 0.3)
         elif k == "radiator":
             b.box(p.lo, p.hi, u(*RADIATOR_K), k, tex=0.5, hot=True)
-            b.halo(p.halo, 4.0, 0.5)
+            b.halo(p.halo_centre(), 4.0, 0.5)
         elif k == "window":  # glass is opaque in LWIR and colder than the room
             b.box(p.lo, p.hi, ambient - u(*WINDOW_DT), k, tex=0.3, hot=True)
         elif k == "person":
@@ -531,7 +555,7 @@ def _street_scene(route: StreetRoute, condition: str) -> Scene:
             hot = hot_night if night else hot_day
             b.box(p.lo, p.hi, engine if hot else body, k, tex=0.5, hot=hot)
             if hot:
-                b.halo(p.halo, 6.0, 0.9)
+                b.halo(p.halo_centre(), 6.0, 0.9)
         elif k == "pole":
             b.box(p.lo, p.hi, ambient + u(-1.0, 1.0), k, tex=0.2)
         elif k == "street_lamp":
@@ -539,7 +563,7 @@ def _street_scene(route: StreetRoute, condition: str) -> Scene:
             temp = on_temp if night else ambient + off_dt
             b.box(p.lo, p.hi, temp, k, tex=0.4, hot=night)
             if night:
-                b.halo(p.halo, 0.08 * (temp - ambient), 0.5)
+                b.halo(p.halo_centre(), 0.08 * (temp - ambient), 0.5)
         elif k == "person":
             x, z = (p.lo[0] + p.hi[0]) / 2, (p.lo[2] + p.hi[2]) / 2
             b.person(x, z, ambient + u(14.0, 20.0), u(304.0, 307.0))

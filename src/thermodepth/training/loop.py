@@ -196,11 +196,12 @@ def _make_model(params: Params, device: torch.device) -> tuple[DepthPoseNet, tor
     (upstream: one group, i.e. scale 1; Adam is per-parameter, so scale 1 is the same math)."""
     model = DepthPoseNet(params.model).to(device)
     pose_ids = {id(p) for p in model.pose_parameters()}
+    groups: list[dict[str, Any]] = [
+        {"params": [p for p in model.parameters() if id(p) not in pose_ids]},
+        {"params": model.pose_parameters(), "lr": params.train.lr * params.train.pose_lr_scale},
+    ]
     optimizer = torch.optim.Adam(
-        [
-            {"params": [p for p in model.parameters() if id(p) not in pose_ids]},
-            {"params": model.pose_parameters(), "lr": params.train.lr * params.train.pose_lr_scale},
-        ],
+        groups,
         lr=params.train.lr,
         betas=params.train.betas,
         weight_decay=params.train.weight_decay,
@@ -236,7 +237,7 @@ def _save_all(
     params: Params,
     st: TrainState,
     improved: dict[str, bool],
-    fingerprints: dict[str, str],
+    fingerprints: dict[str, str | None],
 ) -> None:
     """best_* first, last.pt last: a kill in between re-runs the epoch and rewrites the same."""
     extra = {
@@ -247,7 +248,7 @@ def _save_all(
             "epoch_seconds": list(st.epoch_seconds),
         },
     }
-    common = {
+    common: dict[str, Any] = {
         "model": model,
         "epoch": st.epoch,
         "global_step": st.global_step,
@@ -317,11 +318,13 @@ def train(
     device = resolve_device(tp.device)  # the one device rule (train, eval, infer)
     root = Path(project_root) if project_root is not None else tracking.find_project_root()
     cache, train_seqs, val_seqs = _open_inputs(paths, scene, params)
-    fingerprints = {
-        "data_fingerprint": data_fingerprint(paths, scene, train_seqs + val_seqs),
+    data_hash = data_fingerprint(paths, scene, train_seqs + val_seqs)
+    # the run id joins them once the MLflow run is open (None with tracking off)
+    fingerprints: dict[str, str | None] = {
+        "data_fingerprint": data_hash,
         "code_fingerprint": code_fingerprint(),
     }
-    decision = decide_resume(paths.checkpoint_dir, params, scene, fingerprints["data_fingerprint"])
+    decision = decide_resume(paths.checkpoint_dir, params, scene, data_hash)
     print(f"train {scene}: {decision.message}")
     paths.checkpoint_dir.mkdir(parents=True, exist_ok=True)
 

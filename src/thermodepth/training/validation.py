@@ -34,6 +34,7 @@ from thermodepth.metrics import (
     mean_depth_errors,
     snippet_summary,
 )
+from thermodepth.models import DepthPoseNet
 from thermodepth.params import Params
 from thermodepth.predict import (
     POSE_BASELINES,
@@ -70,6 +71,11 @@ def pose_selection_score(pose: Mapping[str, float], static: Mapping[str, float])
     return term(pose["ate_nonneg_mean"], static["ate_mean"]) + term(
         pose["re_mean"], static["re_mean"]
     )
+
+
+def _repeated_step(step: np.ndarray) -> Callable[[ProcessedSequence], np.ndarray]:
+    """A pose baseline's relative poses of a sequence: ``step`` ``[4, 4]`` between every pair."""
+    return lambda seq: constant_relative_poses(step, len(seq))
 
 
 @dataclass(frozen=True)
@@ -119,10 +125,7 @@ class Validator:
         )
         steps = pose_baseline_steps([s.poses for s in train_sequences])
         self.pose_baselines = {
-            name: self._pose_summary(
-                lambda seq, step=steps[name]: constant_relative_poses(step, len(seq))
-            )
-            for name in POSE_BASELINES
+            name: self._pose_summary(_repeated_step(steps[name])) for name in POSE_BASELINES
         }
         for summary in self.pose_baselines.values():
             summary["pose_score"] = pose_selection_score(summary, self.pose_baselines["static"])
@@ -226,7 +229,7 @@ class Validator:
         return out
 
     @torch.no_grad()
-    def run(self, model: torch.nn.Module) -> dict[str, float]:
+    def run(self, model: DepthPoseNet) -> dict[str, float]:
         """Validation metrics of ``model`` (put in eval mode here; the caller restores train mode).
 
         Returns:
@@ -259,7 +262,7 @@ class Validator:
         return out
 
     @torch.no_grad()
-    def predict_images(self, model: torch.nn.Module) -> list[np.ndarray]:
+    def predict_images(self, model: DepthPoseNet) -> list[np.ndarray]:
         """Predicted depth ``[h, w]`` of each :attr:`images` frame (median-scaled to its GT)."""
         model.eval()
         out = []
