@@ -6,6 +6,8 @@ stages:
     deps:
       # the synth modules that shape the data (not synth/figure.py: a docs figure only)
       - pipeline/synthesize.py
+      - src/thermodepth/camera.py
+      - src/thermodepth/shapes.py
       - src/thermodepth/synth/__init__.py
       - src/thermodepth/synth/dataset.py
       - src/thermodepth/synth/navigation.py
@@ -43,6 +45,8 @@ stages:
     cmd: python pipeline/extract.py '${extract.raw_root}' data/processed
     deps:
       - pipeline/extract.py
+      - src/thermodepth/camera.py
+      - src/thermodepth/shapes.py
       - src/thermodepth/data
       - src/thermodepth/vivid.py
       - src/thermodepth/params.py
@@ -110,6 +114,8 @@ stages:
         - src/thermodepth/serving.py
         - src/thermodepth/viz.py
         - src/thermodepth/data
+        - src/thermodepth/camera.py
+        - src/thermodepth/shapes.py
         - src/thermodepth/params.py
         - src/thermodepth/config.py
         - src/thermodepth/fileio.py
@@ -172,6 +178,8 @@ stages:
         - src/thermodepth/serving.py
         - src/thermodepth/viz.py
         - src/thermodepth/data
+        - src/thermodepth/camera.py
+        - src/thermodepth/shapes.py
         - src/thermodepth/params.py
         - src/thermodepth/config.py
         - src/thermodepth/fileio.py
@@ -216,6 +224,8 @@ stages:
         - src/thermodepth/serving.py
         - src/thermodepth/viz.py
         - src/thermodepth/data
+        - src/thermodepth/camera.py
+        - src/thermodepth/shapes.py
         - src/thermodepth/params.py
         - src/thermodepth/config.py
         - src/thermodepth/fileio.py
@@ -283,6 +293,8 @@ stages:
     cmd: python pipeline/synth_figure.py docs/figures/synth_overview.png
     deps:
       - pipeline/synth_figure.py
+      - src/thermodepth/camera.py
+      - src/thermodepth/shapes.py
       - src/thermodepth/synth
       - src/thermodepth/data/__init__.py
       - src/thermodepth/data/layout.py
@@ -312,6 +324,8 @@ stages:
     cmd: python pipeline/mapping_figure.py docs/figures/mapping_analysis.png docs/mapping_analysis.md
     deps:
       - pipeline/mapping_figure.py
+      - src/thermodepth/camera.py
+      - src/thermodepth/shapes.py
       - src/thermodepth/mapping_analysis.py
       - src/thermodepth/mapping.py
       - src/thermodepth/mapcache.py

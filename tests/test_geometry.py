@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from thermodepth.camera import backproject, project
 from thermodepth.geometry import (
-    backproject,
     depth_consistency_warp,
     euler2mat,
     inverse_warp,
@@ -18,9 +19,10 @@ from thermodepth.geometry import (
     invert_transform,
     mat2pose_vec,
     pose_vec2mat,
-    project,
     relative_pose,
 )
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def intrinsics(batch: int, h: int, w: int, f: float = 50.0, dtype=torch.float32) -> torch.Tensor:
@@ -82,7 +84,7 @@ def test_projection_matches_independent_numpy() -> None:
     K = intrinsics(b, h, w, f=30.0)
     vec = torch.randn(b, 6) * 0.1
     T = pose_vec2mat(vec)
-    pixels, z = project(backproject(depth, torch.linalg.inv(K)), K, T)
+    pixels, z = project(backproject(depth, torch.linalg.inv(K)), K @ T[:, :3])
     for i in range(b):
         Ki, Ti = K[i].numpy().astype(np.float64), T[i].numpy().astype(np.float64)
         for v, u in [(0, 0), (2, 3), (4, 6)]:
@@ -205,7 +207,7 @@ def test_gt_depth_and_pose_reconstruct_synthetic_frame(name: str) -> None:
     from thermodepth.params import load_params
     from thermodepth.synth import render_sequence
 
-    synth = dataclasses.replace(load_params().synth, height=64, width=80)
+    synth = dataclasses.replace(load_params(ROOT / "params.yaml").synth, height=64, width=80)
     seq = render_sequence(name, synth, num_frames=9)
     frames = torch.from_numpy(seq.frames.astype(np.float64)).unsqueeze(1)
     frames = (frames - frames.min()) / (frames.max() - frames.min())  # a [0, 1] loss image
