@@ -52,8 +52,9 @@ model:                      # depth and pose networks (docs/upstream.md: pose ne
   #   concat_squeeze = shared encoder, both frames' maps concatenated, then one 1024->256 squeeze (upstream code's DispPoseResNet; 1.44M) |
   #   separate_encoder = own ResNet with the 2 frames stacked at conv1, early fusion (SC-SfMLearner; upstream's unused PoseResNet; 12.49M)
   pose_net: concat_squeeze
-  pose_scale: 0.01          # pose vector = pose_scale * raw decoder output (Monodepth2 / upstream: 0.01)
-  pose_inputs: both_orders  # both_orders = pose(tgt, ref) and pose(ref, tgt) as two predictions (upstream, SC-SfMLearner) |
+  pose_scale: 0.03          # pose vector = pose_scale * raw decoder output (Monodepth2 / upstream: 0.01; 0.03 measured best
+                            #   on val with the two switches below, docs/training.md "The recipe that learns outdoors")
+  pose_inputs: time_ordered # both_orders = pose(tgt, ref) and pose(ref, tgt) as two predictions (upstream, SC-SfMLearner) |
                             #   time_ordered = one prediction per pair, earlier frame first, the other direction its exact inverse
                             #   (as the pose evaluation calls it, frame i then i+1; docs/training.md: time order)
   encoder_bn_updates: upstream  # once = each frame updates the shared encoder's batch-norm running stats once per step (3x) |
@@ -66,7 +67,8 @@ loss:                       # self-supervised loss, Eq. (3)-(9)
   lambda_sm: 0.01           # smoothness weight (official scripts: 0.01, the default here; paper text: 0.1)
   with_ssim: true           # SSIM term in L_pe
   with_mask: true           # M_gp = 1 - G_diff weighting
-  with_auto_mask: true      # M_sp static-pixel mask
+  with_auto_mask: false     # M_sp static-pixel mask (Eq. 8; upstream: on). Off by default: with it the translation settles with
+                            #   either sign (outdoors 100 % reversed), docs/training.md "The static-pixel mask decides the sign"
   num_scales: 1             # decoder scales used in the loss (upstream: 1)
   padding_mode: zeros       # grid_sample padding for warping: zeros | border
   mean_over: masked_points   # denominator of L_rec, L_gc: valid_points = |V_p| (Eq. 7, 9) | masked_points = |V_p & M_sp| (upstream code)

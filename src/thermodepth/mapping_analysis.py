@@ -117,6 +117,7 @@ def warp_to_target(group: GroupData, mapped: np.ndarray, ref: int) -> tuple[np.n
         _batch(mapped[ref])[None], _batch(group.depth[tgt])[None], _batch(group.depth[ref])[None],
         ref_T_tgt, _batch(group.K),
     )  # fmt: skip
+    assert warp.ref_depth_warped is not None  # a ref depth was given
     d_ref, d_tgt = warp.ref_depth_warped[0, 0].numpy(), warp.tgt_depth_in_ref[0, 0].numpy()
     consistent = np.abs(d_ref - d_tgt) <= OCCLUSION_DIFF * (d_ref + d_tgt)
     valid = (warp.valid[0, 0].numpy() > 0) & (group.depth[tgt] > 0) & (d_ref > 0) & consistent
