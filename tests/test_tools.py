@@ -49,3 +49,45 @@ def test_apply_profile_refuses_an_unknown_key(tmp_path: Path) -> None:
     proc = _apply_profile(str(bad), "--out", str(out))
     assert proc.returncode == 1 and "epochz" in proc.stderr
     assert not out.exists()
+
+
+# The official ThermalMonoDepth training signal, written down by hand from its code (train.py,
+# common/loss/loss_functions.py, common/models/DispPoseResNet.py, the resnet18 training scripts).
+UPSTREAM_VALUES = {
+    "loss": {
+        "image_normalization": "upstream",
+        "out_of_view": "zero",
+        "padding_mode": "zeros",
+        "smoothness": "all_depth",
+        "lambda_sm": 0.01,
+        "lambda_gc": 0.5,
+        "mean_over": "masked_points",
+        "static_mask_ssim": "always",
+        "with_ssim": True,
+        "with_mask": True,
+        "with_auto_mask": True,
+        "num_scales": 1,
+    },
+    "model": {
+        "pose_net": "concat_squeeze",
+        "pose_scale": 0.01,
+        "pose_inputs": "both_orders",
+        "encoder_bn_updates": "upstream",
+        "input_normalization": "fixed",
+    },
+    "train": {"loss_image_order": "augment_then_map", "lr": 1.0e-4, "pose_lr_scale": 1.0},
+}
+
+
+def test_upstream_profile_selects_the_official_value_of_every_switch() -> None:
+    """Whatever the defaults are, params.yaml + profiles/upstream.yaml is the official recipe."""
+    base = load_yaml_file(ROOT / "params.yaml", "params file")
+    overlay = load_yaml_file(ROOT / "profiles" / "upstream.yaml", "profile")
+    merged = apply_overlay(base, overlay)
+    wrong = {
+        f"{section}.{key}": (merged[section][key], value)
+        for section, keys in UPSTREAM_VALUES.items()
+        for key, value in keys.items()
+        if merged[section][key] != value
+    }
+    assert not wrong, f"profiles/upstream.yaml leaves these off the official value: {wrong}"
