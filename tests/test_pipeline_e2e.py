@@ -50,7 +50,7 @@ def _changed_stages(project: Path) -> set[str]:
 def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
     dst = tmp_path_factory.mktemp("project")
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    for folder in ("pipeline", "src", "profiles"):
+    for folder in ("pipeline", "src", "profiles", "tools"):
         shutil.copytree(ROOT / folder, dst / folder, ignore=ignore)
     shutil.copy(ROOT / "dvc.yaml", dst / "dvc.yaml")
     base = yaml.safe_load((ROOT / "params.yaml").read_text())
@@ -134,3 +134,41 @@ def test_param_edit_changes_only_dependent_stages(
     finally:
         _edit(project, key, old)
     assert _changed_stages(project) == set()
+
+
+def _run_profile(project: Path, *args: str) -> subprocess.CompletedProcess:
+    env = _env() | {"PYTHONPATH": str(project / "src")}
+    return subprocess.run(
+        [sys.executable, "tools/run_profile.py", *args],
+        cwd=project, env=env, capture_output=True, text=True, check=False,
+    )  # fmt: skip
+
+
+def test_run_profile_trains_and_reports_beside_the_pipeline(project: Path) -> None:
+    """tools/run_profile.py: its own params, checkpoints, metrics and tables; DVC untouched."""
+    (project / "seed1.yaml").write_text("train:\n  seed: 1\n")
+    results = project / "docs" / "results_seed1.md"
+    proc = _run_profile(
+        project, "seed1.yaml", "--out", "runs/seed1", "--results", str(results), "--parallel"
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    run = project / "runs" / "seed1"
+    assert yaml.safe_load((run / "params.yaml").read_text())["train"]["seed"] == 1
+    for scene in ("indoor", "outdoor"):
+        assert (run / "checkpoints" / scene / "last.pt").is_file()
+        depth = json.loads((run / "metrics" / f"depth_{scene}.json").read_text())
+        assert depth["groups"], depth
+        assert (run / "figures" / f"trajectory_{scene}.png").stat().st_size > 0
+    text = results.read_text()
+    assert text.startswith("# Results: `seed1.yaml`")
+    assert "(../runs/seed1/figures/depth_indoor.png)" in text  # links relative to the markdown
+    assert "## Pose (Table II layout)" in text
+    assert _changed_stages(project) == set()  # the workspace's DVC outputs are untouched
+
+
+def test_run_profile_refuses_a_profile_that_changes_the_data(project: Path) -> None:
+    (project / "bins.yaml").write_text("mapping:\n  n_bins: 20\n")
+    proc = _run_profile(project, "bins.yaml", "--out", "runs/bins")
+    assert proc.returncode != 0
+    assert "changes mapping (the data itself)" in proc.stderr
+    assert not (project / "runs" / "bins").exists()

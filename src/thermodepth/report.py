@@ -191,17 +191,27 @@ def _read_metrics(metrics_dir: Path, prefix: str) -> list[dict[str, Any]]:
     return sorted(out, key=lambda d: (order.get(d.get("scene"), 2), str(d.get("scene"))))
 
 
-def render_report(metrics_dir: str | Path) -> str:
-    """Markdown of Tables I and II from ``<metrics_dir>/depth_*.json`` and ``pose_*.json``."""
+def render_report(
+    metrics_dir: str | Path,
+    title: str = "Results",
+    source: str = "Written by the `report` stage from `metrics/*.json`; do not edit by hand.",
+    figures_dir: str = "figures",
+) -> str:
+    """Markdown of Tables I and II from ``<metrics_dir>/depth_*.json`` and ``pose_*.json``.
+
+    ``title``, ``source`` (the line under the title) and ``figures_dir`` (figure links, relative
+    to the markdown file) default to the ``report`` stage's ``docs/results.md``; other runs of the
+    same tables (``tools/run_profile.py``) name their own.
+    """
     metrics_dir = Path(metrics_dir)
     depth = _read_metrics(metrics_dir, "depth")
     pose = _read_metrics(metrics_dir, "pose")
     if not depth and not pose:
         raise ValueError(f"{metrics_dir}: no depth_*.json or pose_*.json metrics files")
     lines = [
-        "# Results",
+        f"# {title}",
         "",
-        "Written by the `report` stage from `metrics/*.json`; do not edit by hand.",
+        source,
         "",
         "## Depth (Table I layout)",
         "",
@@ -246,11 +256,14 @@ def render_report(metrics_dir: str | Path) -> str:
     figures = [f"depth_{d['scene']}.png" for d in depth] + [
         f"trajectory_{d['scene']}.png" for d in pose
     ]
-    lines += ["## Figures", ""] + [f"![{f}](figures/{f})" for f in figures]
+    lines += ["## Figures", ""] + [f"![{f}]({figures_dir}/{f})" for f in figures]
     return "\n".join(lines) + "\n"
 
 
-def write_report(metrics_dir: str | Path, out_path: str | Path) -> Path:
-    """Stage ``report``: write :func:`render_report` to ``out_path`` atomically."""
-    write_text(out_path, render_report(metrics_dir))
+def write_report(metrics_dir: str | Path, out_path: str | Path, **labels: str) -> Path:
+    """Stage ``report``: write :func:`render_report` to ``out_path`` atomically.
+
+    ``labels``: ``title``, ``source``, ``figures_dir`` of :func:`render_report`.
+    """
+    write_text(out_path, render_report(metrics_dir, **labels))
     return Path(out_path)

@@ -1,0 +1,141 @@
+"""Train and evaluate a params profile beside the pipeline: ``python tools/run_profile.py PROFILE``.
+
+For profiles that change only what the train and eval stages read (``model``, ``loss``,
+``train``, ``eval``; e.g. ``profiles/cpu-long.yaml``), on the workspace's own ``data/processed``
+and ``data/mapped/<scene>`` (produced by ``make repro``). It runs the stage scripts with the
+merged params into ``--out`` (default ``runs/<profile name>``): ``params.yaml``,
+``checkpoints/<scene>``, ``metrics/{train,depth,pose}_<scene>.json``, ``logs/``, the figures
+(``--figures``, default ``<out>/figures``), and writes the results tables (the ``report``
+stage's layout) to ``--results`` (default ``<out>/results.md``). The DVC outputs of the
+workspace are not touched, so ``dvc status`` stays clean. Training resumes from
+``<out>/checkpoints`` like the train stage. ``--parallel`` trains the scenes at the same time
+(one thread each: the 2-core default). MLflow logs to the project's store as usual.
+
+A profile that changes ``synth``, ``extract`` or ``mapping`` needs other data: it is refused (run
+it as a DVC experiment, ``dvc exp run $(python tools/apply_profile.py PROFILE --exp-args)``).
+
+    python tools/run_profile.py profiles/cpu-long.yaml --parallel \\
+        --results docs/results_cpu_long.md --figures docs/figures/cpu_long
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from thermodepth.config import apply_overlay, load_yaml_file
+from thermodepth.fileio import write_text
+from thermodepth.params import SCENE_TYPES, params_from_dict
+from thermodepth.report import write_report
+from thermodepth.stage import StageError, run_stage
+
+DATA_SECTIONS = ("synth", "extract", "mapping")  # sections that change the data, not the model
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(commands: list[list[str]], log_dir: Path) -> None:
+    """Run the commands at the same time, each logging to ``log_dir``; stop on the first failure."""
+    env = os.environ | {"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    procs = []
+    for cmd in commands:
+        log = log_dir / f"{Path(cmd[1]).stem}_{cmd[cmd.index('--scene') + 1]}.log"
+        print(f"$ {' '.join(cmd[1:])}  (log: {log})", flush=True)
+        with open(log, "w") as fh:
+            procs.append(
+                (cmd, log, subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env))
+            )
+    failed = [(cmd, log) for cmd, log, proc in procs if proc.wait() != 0]
+    if failed:
+        names = ", ".join(str(log) for _, log in failed)
+        raise StageError(f"{len(failed)} step(s) failed; see {names}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("profile", type=Path, help="overlay YAML (e.g. profiles/cpu-long.yaml)")
+    parser.add_argument("--params", type=Path, default=Path("params.yaml"))
+    parser.add_argument("--data", type=Path, default=Path("data"), help="holds processed/, mapped/")
+    parser.add_argument("--out", type=Path, default=None, help="default: runs/<profile name>")
+    parser.add_argument("--results", type=Path, default=None, help="default: <out>/results.md")
+    parser.add_argument("--figures", type=Path, default=None, help="default: <out>/figures")
+    parser.add_argument("--scenes", nargs="+", choices=SCENE_TYPES, default=list(SCENE_TYPES))
+    parser.add_argument("--parallel", action="store_true", help="train the scenes concurrently")
+    args = parser.parse_args()
+
+    overlay = load_yaml_file(args.profile, "profile") or {}
+    changed = sorted(set(overlay) & set(DATA_SECTIONS))
+    if changed:
+        raise StageError(
+            f"{args.profile}: changes {', '.join(changed)} (the data itself); run it as a DVC "
+            "experiment: dvc exp run $(python tools/apply_profile.py "
+            f"{args.profile} --exp-args)"
+        )
+    merged = apply_overlay(load_yaml_file(args.params, "params file"), overlay)
+    params_from_dict(merged, source=str(args.profile))  # validate before anything runs
+    processed = args.data / "processed"
+    for path in [processed] + [args.data / "mapped" / s for s in args.scenes]:
+        if not path.is_dir():
+            raise StageError(f"{path}: missing; run `make repro` first (it builds the data)")
+
+    out = args.out or Path("runs") / args.profile.stem
+    (out / "metrics").mkdir(parents=True, exist_ok=True)
+    figures = args.figures or out / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    (out / "logs").mkdir(exist_ok=True)
+    params_file = out / "params.yaml"
+    write_text(params_file, yaml.safe_dump(merged, sort_keys=False))
+
+    def stage(script: str, scene: str, metrics: str, figure: str, *paths: str) -> list[str]:
+        """One stage script's command line with the merged params and this run's outputs."""
+        return [
+            sys.executable, str(ROOT / "pipeline" / script), *paths, "--scene", scene,
+            "--params", str(params_file), "--metrics", str(out / "metrics" / f"{metrics}.json"),
+            "--figure", str(figures / f"{figure}.png"),
+        ]  # fmt: skip
+
+    ckpt = {s: str(out / "checkpoints" / s) for s in args.scenes}
+    trains = [
+        stage(
+            "train.py",
+            s,
+            f"train_{s}",
+            f"train_{s}",
+            str(processed),
+            str(args.data / "mapped" / s),
+            ckpt[s],
+        )
+        for s in args.scenes
+    ]
+    for batch in [trains] if args.parallel else [[t] for t in trains]:
+        _run(batch, out / "logs")
+    for s in args.scenes:
+        _run(
+            [stage("eval_depth.py", s, f"depth_{s}", f"depth_{s}", str(processed), ckpt[s])],
+            out / "logs",
+        )
+        _run(
+            [stage("eval_pose.py", s, f"pose_{s}", f"trajectory_{s}", str(processed), ckpt[s])],
+            out / "logs",
+        )
+    results = args.results or out / "results.md"
+    figures_link = os.path.relpath(figures, results.parent)
+    write_report(
+        out / "metrics",
+        results,
+        title=f"Results: `{args.profile}`",
+        source=(
+            f"Written by `python tools/run_profile.py {args.profile}` from `{out}/metrics/*.json` "
+            f"(params: `{params_file}`); do not edit by hand."
+        ),
+        figures_dir=figures_link,
+    )
+    print(f"{results}: written")
+
+
+if __name__ == "__main__":
+    run_stage(main)
