@@ -36,10 +36,12 @@ def _seed() -> None:
 
 @pytest.fixture
 def params() -> LossParams:
-    """The paper-faithful loss (Eq. 3-9 as written); the default params.yaml is the official
-    code's signal, whose switches the tests below set explicitly where they test them."""
+    """The paper-faithful loss (Eq. 3-9 as written, with the static-pixel mask M_sp); the default
+    params.yaml is the official code's signal with M_sp off, whose switches the tests below set
+    explicitly where they test them."""
     return dataclasses.replace(
         load_params(ROOT / "params.yaml").loss,
+        with_auto_mask=True,
         lambda_sm=0.1,
         mean_over="valid_points",
         image_normalization="unit",
