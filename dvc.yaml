@@ -57,6 +57,7 @@ stages:
       - ${extract.raw_root}
     params:                   # every extract key that changes the output (not workers)
       - extract.raw_root
+      - extract.format
       - extract.height
       - extract.width
       - extract.min_speed

@@ -23,6 +23,8 @@ synth:                      # synthetic raw-thermal ViViD-layout source (stages:
 
 extract:                    # raw ViViD layout -> processed layout (stage: extract; min_speed: mapping_figure)
   raw_root: data/raw/synthetic  # raw ViViD-layout root (or an already-processed ViViD root); point at the real dataset here
+  format: vivid             # layout of raw_root: vivid (raw or processed ViViD; upstream) | vividpp (ViViD++ via its process_img.py) |
+                            # ms2 (MS2 devkit layout) | folder (<scene>_<name>/<n>.png + intrinsics.yaml, no GT); docs/datasets.md
   height: 256               # processed thermal height (px); K is scaled accordingly
   width: 320                # processed thermal width (px)
   min_speed: 0.15           # keep a frame once the sum of avg_velocity values since the last kept one exceeds this (upstream: 0.15)

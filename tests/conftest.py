@@ -135,6 +135,7 @@ def make_processed_vivid(
     oh, ow = out_hw or (h, w)
     params = ExtractParams(
         raw_root=str(raw_root),
+        format="vivid",
         height=oh,
         width=ow,
         min_speed=0.15,

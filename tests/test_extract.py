@@ -33,6 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 def params(raw_root: Path, **kw: object) -> ExtractParams:
     base = ExtractParams(
         raw_root=str(raw_root),
+        format="vivid",
         height=12,
         width=16,
         min_speed=0.15,

@@ -105,6 +105,10 @@ class ExtractParams:
     """Raw ViViD layout → processed layout (stage ``extract``, module ``thermodepth.data``)."""
 
     raw_root: str
+    # Layout of raw_root (thermodepth.data.sources, docs/datasets.md): vivid = raw ViViD or an
+    # already-processed root (upstream's only input), vividpp / ms2 = those datasets' published
+    # layouts, folder = any camera's 16-bit PNG folders without GT (self-supervised only).
+    format: Literal["vivid", "vividpp", "ms2", "folder"]
     height: int
     width: int
     min_speed: float

@@ -39,10 +39,12 @@ from thermodepth.data.files import (
     check_intrinsics_for_size,
     png_size,
     read_depth_npy,
+    read_depth_png,
     read_thermal_png,
 )
 from thermodepth.data.preprocess import resize_thermal
 from thermodepth.data.resample import resize_depth
+from thermodepth.data.sources import READERS, SourceSequence
 from thermodepth.fileio import atomic_dir, check_disjoint, write_json, write_text
 from thermodepth.parallel import run_jobs
 from thermodepth.params import ExtractParams
@@ -153,8 +155,9 @@ def _write_png(path: Path, image: np.ndarray) -> None:
         raise OSError(f"{path}: cannot write PNG")
 
 
-def _write_sequence_meta(out: Path, poses: np.ndarray, K: np.ndarray) -> None:
-    np.savetxt(out / layout.PROC_POSES, poses.reshape(-1, 12), fmt="%.9e")
+def _write_sequence_meta(out: Path, poses: np.ndarray | None, K: np.ndarray) -> None:
+    if poses is not None:  # a source without GT poses has no poses_T.txt
+        np.savetxt(out / layout.PROC_POSES, poses.reshape(-1, 12), fmt="%.9e")
     np.savetxt(out / layout.PROC_CAM, K, fmt="%.9e")
 
 
@@ -204,6 +207,53 @@ def process_sequence(job: SequenceJob, out_root: Path) -> dict[str, Any]:
         else:
             np.save(npy, resize_depth(depth, *size))
     _write_sequence_meta(out, poses[keep], K)
+    return stats
+
+
+@dataclass(frozen=True)
+class SourceJob:
+    """One sequence of a non-ViViD source (``extract.format``) to produce (picklable)."""
+
+    seq: SourceSequence
+    height: int
+    width: int
+    min_speed: float
+
+
+def process_source(job: SourceJob, out_root: Path) -> dict[str, Any]:
+    """Produce ``<out_root>/<seq.name>`` from one :class:`SourceSequence`; returns statistics.
+
+    As :func:`process_sequence`: frames kept by :func:`select_frames` on the sequence's motion
+    (every frame when it has no GT poses), resized, ``K`` scaled; GT depth and poses written
+    only where the source has them. Nothing is written below :data:`MIN_KEPT_FRAMES` frames.
+    """
+    seq, size = job.seq, (job.height, job.width)
+    n = len(seq.frames)
+    keep = select_frames(seq.motion, job.min_speed) if seq.motion is not None else np.arange(n)
+    stats: dict[str, Any] = {"source_frames": n, "kept_frames": len(keep)}
+    stats["ground_truth"] = {"depth": seq.depth is not None, "poses": seq.poses is not None}
+    if len(keep) < MIN_KEPT_FRAMES:
+        return stats
+    src_shape = _common_frame_size([seq.frames[i] for i in keep])
+    if seq.size is not None and seq.size != src_shape:
+        raise ValueError(
+            f"{seq.K_source}: intrinsics belong to {seq.size[1]}x{seq.size[0]} frames, but the "
+            f"frames of {seq.frames[0].parent} are {src_shape[1]}x{src_shape[0]}"
+        )
+    stats["source_size"] = list(src_shape)
+    K = scale_intrinsics(check_intrinsics_for_size(seq.K, src_shape, seq.K_source), src_shape, size)
+    out = out_root / seq.name
+    (out / layout.PROC_THERMAL_DIR).mkdir(parents=True)
+    if seq.depth is not None:
+        (out / layout.PROC_DEPTH_DIR).mkdir()
+    for i in keep:
+        thermal = read_thermal_png(seq.frames[i], src_shape)
+        png = out / layout.PROC_THERMAL_DIR / f"{seq.stems[i]}.png"
+        _write_png(png, resize_thermal(thermal, *size))
+        if seq.depth is not None:
+            depth = read_depth_png(seq.depth[i], seq.depth_scale, src_shape)
+            np.save(out / layout.PROC_DEPTH_DIR / f"{seq.stems[i]}.npy", resize_depth(depth, *size))
+    _write_sequence_meta(out, None if seq.poses is None else seq.poses[keep], K)
     return stats
 
 
@@ -335,6 +385,8 @@ def extract(raw_root: str | Path, out_dir: str | Path, params: ExtractParams) ->
             f"{err} (extract.raw_root may be an already-processed root, but not this output or "
             "a folder around or inside it)"
         ) from None
+    if params.format != "vivid":
+        return _extract_source(root, out, params)
     size = (params.height, params.width)
     source, names = _discover(root)
     warns: list[str] = []
@@ -384,6 +436,83 @@ def extract(raw_root: str | Path, out_dir: str | Path, params: ExtractParams) ->
             # Without workers: the output does not depend on it.
             "params": {k: v for k, v in to_dict(params).items() if k != "workers"},
             "size": list(size),
+            "sequences": {n: s for n, s in sorted(stats.items()) if n not in dropped},
+            "dropped": sorted(dropped),
+            "splits": files,
+            "warnings": warns,
+        }
+        write_json(tmp / MANIFEST, manifest)
+    return manifest
+
+
+def _source_splits(
+    seqs: list[SourceSequence], dropped: set[str], root: Path
+) -> dict[str, list[str]]:
+    """``{split file stem: names}`` of a non-ViViD source: ``train/val/test_<scene>`` of every
+    scene type it has, and ``test_<group>`` for the Table I groups of those scene types (empty
+    when the source has none of them, so that eval says so instead of failing) and the source's
+    own groups."""
+    kept = [s for s in seqs if s.name not in dropped]
+    files: dict[str, list[str]] = {}
+    for scene in sorted({s.scene for s in seqs}):
+        mine = [s for s in kept if s.scene == scene]
+        for split in ("train", "val", "test"):
+            files[f"{split}_{scene}"] = [s.name for s in mine if s.split == split]
+        if not files[f"train_{scene}"]:
+            raise ValueError(f"{root}: scene type '{scene}' has no training sequence left")
+        groups = {*vivid.depth_groups(scene), *(g for s in mine for g in s.groups)}
+        for group in sorted(groups):
+            files[f"test_{group}"] = [s.name for s in mine if group in s.groups]
+    return files
+
+
+def _extract_source(root: Path, out: Path, params: ExtractParams) -> dict[str, Any]:
+    """The extract stage for ``extract.format`` other than ``vivid`` (:mod:`thermodepth.data
+    .sources`): the same processed layout, without ``Depth_T``/``poses_T.txt`` where the source
+    has no GT."""
+    if not root.is_dir():
+        raise ValueError(f"{root}: raw root not found or not a directory (extract.raw_root)")
+    if params.well_lit_frames is not None:
+        raise ValueError(
+            f"extract.well_lit_frames applies to format vivid only (format: {params.format})"
+        )
+    if params.protocol != "default":
+        raise ValueError(
+            f"extract.protocol {params.protocol!r} is ViViD's; format {params.format} uses its "
+            "own split (docs/datasets.md): set protocol: default"
+        )
+    warns: list[str] = []
+    seqs = READERS[params.format](root, partial(_warn, collected=warns))
+    without_gt = [s.name for s in seqs if s.depth is None or s.poses is None]
+    if without_gt:
+        _warn(
+            f"{len(without_gt)} sequences without GT depth/poses ({', '.join(without_gt[:3])}"
+            f"{', ...' if len(without_gt) > 3 else ''}): they train self-supervised; validation "
+            "and evaluation skip them",
+            warns,
+        )
+    jobs = [SourceJob(s, params.height, params.width, params.min_speed) for s in seqs]
+    with atomic_dir(out, WRITER) as tmp:
+        results = run_jobs(
+            functools.partial(process_source, out_root=tmp), jobs, params.workers, "extract"
+        )
+        stats = {s.name: r for s, r in zip(seqs, results, strict=True)}
+        dropped = {n for n, s in stats.items() if s["kept_frames"] < MIN_KEPT_FRAMES}
+        for name in sorted(dropped):
+            _warn(
+                f"sequence '{name}': {stats[name]['kept_frames']} of "
+                f"{stats[name]['source_frames']} frames kept, fewer than {MIN_KEPT_FRAMES}; "
+                "skipped",
+                warns,
+            )
+        files = _source_splits(seqs, dropped, root)
+        for stem, names in files.items():
+            write_text(tmp / f"{stem}.txt", "".join(f"{n}\n" for n in names))
+        manifest = {
+            "format": MANIFEST_FORMAT,
+            "source": {"root": str(root), "layout": params.format},
+            "params": {k: v for k, v in to_dict(params).items() if k != "workers"},
+            "size": [params.height, params.width],
             "sequences": {n: s for n, s in sorted(stats.items()) if n not in dropped},
             "dropped": sorted(dropped),
             "splits": files,

@@ -6,8 +6,10 @@ wrapped in :func:`thermodepth.stage.run_stage` exits with that line and nothing 
 
 from __future__ import annotations
 
+import pickle
 import struct
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -53,6 +55,23 @@ def png_size(path: str | Path, head: bytes | None = None) -> tuple[int, int]:
     return height, width
 
 
+def _decode_png(path: Path, what: str) -> np.ndarray:
+    """Bytes of a PNG checked (signature, size header, IEND) and decoded unchanged, any dtype."""
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read {what} ({err.strerror})") from None
+    if not data.startswith(_PNG_SIGNATURE):
+        raise ValueError(f"{path}: not a PNG file (corrupt {what})")
+    png_size(path, data[:24])  # refuse a decompression bomb before decoding
+    if not data.endswith(_PNG_IEND):
+        raise ValueError(f"{path}: truncated PNG (no IEND chunk at the end)")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ValueError(f"{path}: corrupt PNG (decoder failed)")
+    return image
+
+
 def read_thermal_png(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
     """Read a raw thermal frame: a one-channel 16-bit PNG → uint16 ``[H, W]``.
 
@@ -65,18 +84,7 @@ def read_thermal_png(path: str | Path, shape: tuple[int, int] | None = None) -> 
             normalized/colour-mapped frame: the method needs the raw 16-bit counts); wrong shape.
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise ValueError(f"{path}: cannot read thermal frame ({err.strerror})") from None
-    if not data.startswith(_PNG_SIGNATURE):
-        raise ValueError(f"{path}: not a PNG file (corrupt thermal frame)")
-    png_size(path, data[:24])  # refuse a decompression bomb before decoding
-    if not data.endswith(_PNG_IEND):
-        raise ValueError(f"{path}: truncated PNG (no IEND chunk at the end)")
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise ValueError(f"{path}: corrupt PNG (decoder failed)")
+    image = _decode_png(path, "thermal frame")
     if image.ndim == 3 and image.shape[2] > 1:
         raise ValueError(
             f"{path}: {image.shape[2]}-channel {image.dtype} image; this looks like a normalized "
@@ -92,6 +100,31 @@ def read_thermal_png(path: str | Path, shape: tuple[int, int] | None = None) -> 
     if shape is not None and image.shape != tuple(shape):
         raise ValueError(f"{path}: thermal frame has shape {image.shape}, expected {tuple(shape)}")
     return image
+
+
+def read_depth_png(
+    path: str | Path, scale: float, shape: tuple[int, int] | None = None
+) -> np.ndarray:
+    """Read a GT depth map stored as a one-channel 16-bit PNG of ``metres * scale`` (0 = no
+    measurement; the KITTI convention, which MS2's ``depth_filtered`` follows with scale 256)
+    → float32 ``[H, W]`` metres.
+
+    Raises:
+        ValueError: missing, truncated or corrupt file; not one-channel 16-bit; wrong shape.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: depth file not found")
+    image = _decode_png(path, "depth map")
+    if image.ndim != 2 or image.dtype != np.uint16:
+        channels = 1 if image.ndim == 2 else image.shape[2]
+        raise ValueError(
+            f"{path}: {channels}-channel {image.dtype} depth image; expected one-channel 16-bit "
+            f"(metres x {scale:g})"
+        )
+    if shape is not None and image.shape != tuple(shape):
+        raise ValueError(f"{path}: depth has shape {image.shape}, expected {tuple(shape)}")
+    return (image.astype(np.float64) / scale).astype(np.float32)
 
 
 def read_depth_npy(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
@@ -183,7 +216,15 @@ def read_poses(path: str | Path, rows: int) -> np.ndarray:
         raise ValueError(
             f"{path}: {len(table)} pose rows for {rows} frames (one row per frame, in order)"
         )
-    poses = table.reshape(-1, 3, 4)
+    return check_poses(table.reshape(-1, 3, 4), str(path))
+
+
+def check_poses(poses: np.ndarray, source: str) -> np.ndarray:
+    """Validate camera-to-world poses ``[N, 3, 4]``: each 3×3 block a proper rotation.
+
+    ``source`` names the file in the error (``row k`` counts poses from 1).
+    """
+    path = source
     rot = poses[:, :, :3]
     # 1e-3: poses are stored with ~7 significant digits; a wrong layout is off by O(1).
     err = np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max(axis=(1, 2))
@@ -324,4 +365,72 @@ def _parse_calibration(text: str, source: str) -> dict[str, object]:
         if ":" in line:
             key, value = line.split(":", 1)
             out[key.strip()] = value.strip()
+    return out
+
+
+# MS2's calib.npy is a pickled dict of a few 3x3/3x1 arrays (~2 KB); np.load(allow_pickle=True)
+# would run whatever a pickle names, so it is read with an unpickler that can build only numpy
+# arrays, dtypes and plain containers.
+_MAX_PICKLED_NPY_BYTES = 1_000_000
+_PICKLE_ALLOWED = {
+    ("numpy.core.multiarray", "_reconstruct"),
+    ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "scalar"),
+    ("numpy.core.numeric", "_frombuffer"),
+    ("numpy._core.numeric", "_frombuffer"),
+    ("numpy", "ndarray"),
+    ("numpy", "dtype"),
+}
+
+
+class _ArrayUnpickler(pickle.Unpickler):
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) not in _PICKLE_ALLOWED:
+            raise pickle.UnpicklingError(f"refusing to build {module}.{name}")
+        return super().find_class(module, name)
+
+
+def read_npy_dict(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a dict saved with ``np.save(path, {...})`` (a pickled 0-d object array, e.g. MS2's
+    ``calib.npy``) without running arbitrary pickle code → ``{key: float64 array}``.
+
+    Raises:
+        ValueError: missing/oversized file, not a ``.npy`` of one pickled dict, an entry that is
+            not a numeric array, or a pickle that asks for anything but numpy arrays.
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > _MAX_PICKLED_NPY_BYTES:
+            raise ValueError(f"{path}: {size} bytes, too large for a calibration")
+        with path.open("rb") as fh:
+            version = np.lib.format.read_magic(fh)
+            read_header = (
+                np.lib.format.read_array_header_1_0
+                if version == (1, 0)
+                else np.lib.format.read_array_header_2_0
+            )
+            shape, _, dtype = read_header(fh)
+            if dtype != np.dtype(object) or shape != ():
+                raise ValueError(
+                    f"{path}: expected one pickled dict (np.save of a dict), got a {dtype} "
+                    f"array of shape {shape}"
+                )
+            obj = _ArrayUnpickler(fh).load()
+    except FileNotFoundError:
+        raise ValueError(f"{path}: calibration file not found") from None
+    except (OSError, EOFError, pickle.UnpicklingError, ValueError, TypeError) as err:
+        if isinstance(err, ValueError) and str(err).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: cannot read calibration .npy ({err})") from None
+    value = obj.item() if isinstance(obj, np.ndarray) and obj.shape == () else obj
+    if not isinstance(value, dict):
+        raise ValueError(f"{path}: expected a pickled dict, got {type(value).__name__}")
+    out: dict[str, np.ndarray] = {}
+    for key, entry in value.items():
+        try:
+            out[str(key)] = np.asarray(entry, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{path}: calibration entry {key!r} is not numeric") from None
     return out
