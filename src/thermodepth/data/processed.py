@@ -37,7 +37,8 @@ class ProcessedSequence:
         name: sequence name.
         path: ``<root>/<name>``.
         frames: thermal PNG paths in numeric order (``N``).
-        poses: float64 ``[N, 3, 4]`` camera-to-world ``[R|t]`` of each frame.
+        poses: float64 ``[N, 3, 4]`` camera-to-world ``[R|t]`` of each frame (absent for a
+            source without GT: :attr:`has_poses`, :attr:`has_gt`).
         K: float64 ``[3, 3]`` intrinsics at the processed size.
         height, width: size of every frame (that of the first; others are checked on read).
     """
@@ -54,7 +55,10 @@ class ProcessedSequence:
         if not self.frames:
             raise ValueError(f"{self.path / layout.PROC_THERMAL_DIR}: no thermal .png frames")
         poses_path = self.path / layout.PROC_POSES
-        self.poses: np.ndarray = read_poses(poses_path, rows=len(self.frames))
+        # A source without GT poses (extract.format folder/vividpp) has no poses_T.txt.
+        self._poses: np.ndarray | None = (
+            read_poses(poses_path, rows=len(self.frames)) if poses_path.is_file() else None
+        )
         cam = self.path / layout.PROC_CAM
         first = read_thermal_png(self.frames[0])
         self.height, self.width = first.shape
@@ -77,6 +81,27 @@ class ProcessedSequence:
     def stems(self) -> list[str]:
         """Frame stems (the original six-digit ViViD frame numbers)."""
         return [p.stem for p in self.frames]
+
+    @property
+    def poses(self) -> np.ndarray:
+        """float64 ``[N, 3, 4]`` camera-to-world GT poses (a clear error where there are none:
+        check :attr:`has_poses` first)."""
+        if self._poses is None:
+            raise ValueError(
+                f"{self.path / layout.PROC_POSES}: this sequence has no GT poses (a source "
+                "without ground truth, extract.format folder or vividpp)"
+            )
+        return self._poses
+
+    @property
+    def has_poses(self) -> bool:
+        """Whether the sequence has GT poses (``poses_T.txt``)."""
+        return self._poses is not None
+
+    @property
+    def has_gt(self) -> bool:
+        """Whether the sequence has both GT depth for every frame and GT poses."""
+        return self.has_poses and self.has_depth()
 
     def depth_path(self, i: int) -> Path:
         """GT depth file of frame ``i`` (``Depth_T/<stem>.npy``)."""

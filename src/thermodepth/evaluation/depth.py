@@ -138,11 +138,35 @@ def evaluate_depth(
     groups = depth_groups(scene)
     if not groups:
         raise ValueError(f"eval_depth: no Table I test groups for scene type {scene!r}")
+    # Test sequences without GT depth (extract.format folder, vividpp) are skipped, saying so;
+    # with none left the stage writes why and no numbers (and needs no checkpoint).
+    listed = {g: _group_sequences(root, g) for g in groups}
+    without_gt = sorted({s.name for seqs in listed.values() for s in seqs if not s.has_depth()})
+    group_seqs = {g: [s for s in seqs if s.has_depth()] for g, seqs in listed.items()}
+    if without_gt:
+        print(f"eval_depth {scene}: no GT depth, skipped: {', '.join(without_gt)}")
+    if not any(group_seqs.values()):
+        skipped = f"no test sequence with GT depth in {', '.join(f'test_{g}' for g in groups)}"
+        print(f"eval_depth {scene}: depth evaluation skipped ({skipped})")
+        out_skip: dict[str, Any] = {
+            "scene": scene,
+            "skipped": skipped,
+            "without_gt": without_gt,
+            "groups": {},
+        }
+        write_json(metrics_path, out_skip)
+        return out_skip
     device = resolve_device(params.eval.device)
     model, model_params, epoch, train_run = load_evaluated(
         checkpoint_dir, params.eval.checkpoint, device
     )
     train_seqs = load_split(root, "train", scene)
+    if not all(s.has_depth() for s in train_seqs):
+        lacking = next(s for s in train_seqs if not s.has_depth())
+        raise ValueError(
+            f"{lacking.path}: training sequence without GT depth; the layout prior baseline "
+            "needs the GT of every training sequence"
+        )
     prior = layout_prior(train_seqs, params.eval.min_depth, params.eval.max_depth[scene])
     out: dict[str, Any] = {
         "scene": scene,
@@ -157,9 +181,11 @@ def evaluate_depth(
         },
         "groups": {},
     }
+    if without_gt:
+        out["without_gt"] = without_gt
     figure_rows: list[QualitativeRow] = []
     for group in groups:
-        sequences = _group_sequences(root, group)
+        sequences = group_seqs[group]
         result, rows = _evaluate_group(model, sequences, params, model_params, scene, group, prior)
         out["groups"][group] = result
         figure_rows.extend(rows)

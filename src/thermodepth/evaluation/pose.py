@@ -21,6 +21,7 @@ from thermodepth import tracking
 from thermodepth.config import flatten
 from thermodepth.data.layout import read_split
 from thermodepth.data.processed import ProcessedSequence, load_sequence, load_split
+from thermodepth.data.splits import known_sequence
 from thermodepth.evaluation.common import load_evaluated, method_info, run_params
 from thermodepth.fileio import write_json
 from thermodepth.metric_keys import CONSTANT_VELOCITY
@@ -76,6 +77,21 @@ def _sequence_pose(
     return result, panel
 
 
+def _skipped(
+    scene: str, reason: str, without_gt: list[str], metrics_path: str | Path
+) -> dict[str, Any]:
+    """The metrics of a pose evaluation with nothing to score: why, and no numbers."""
+    print(f"eval_pose {scene}: pose evaluation skipped ({reason})")
+    out: dict[str, Any] = {
+        "scene": scene,
+        "skipped": reason,
+        "without_gt": without_gt,
+        "sequences": {},
+    }
+    write_json(metrics_path, out)
+    return out
+
+
 def evaluate_pose(
     processed_root: str | Path,
     checkpoint_dir: str | Path,
@@ -106,19 +122,40 @@ def evaluate_pose(
     root = Path(processed_root)
     if scene not in POSE_SEQUENCES:
         raise ValueError(f"eval_pose: unknown scene type {scene!r}")
-    tested = set(read_split(root, "test", scene))
+    tested = read_split(root, "test", scene)
     names = [n for n in POSE_SEQUENCES[scene] if n in tested]
+    if not names and tested and not any(known_sequence(n) for n in tested):
+        # another dataset (extract.format ms2, ...): Table II's sequences are ViViD's, so
+        # every test sequence is evaluated
+        names = list(tested)
+    if not names and not tested:
+        skipped = f"test_{scene}.txt lists no sequence"
+        return _skipped(scene, skipped, [], metrics_path)
     if not names:
         raise ValueError(
             f"{root}: none of Table II's {scene} sequences ({', '.join(POSE_SEQUENCES[scene])}) "
             f"is in test_{scene}.txt"
         )
+    # Sequences without GT poses (extract.format folder, vividpp) are skipped, saying so.
+    listed = [load_sequence(root, name) for name in names]
+    without_gt = [s.name for s in listed if not s.has_poses]
+    if without_gt:
+        print(f"eval_pose {scene}: no GT poses, skipped: {', '.join(without_gt)}")
+    names = [s.name for s in listed if s.has_poses]
+    if not names:
+        return _skipped(scene, f"no test_{scene} sequence with GT poses", without_gt, metrics_path)
     snippet = params.eval.pose_snippet
     device = resolve_device(params.eval.device)
     model, model_params, epoch, train_run = load_evaluated(
         checkpoint_dir, params.eval.pose_checkpoint, device
     )
     train_seqs = load_split(root, "train", scene)
+    lacking = next((s for s in train_seqs if not s.has_poses), None)
+    if lacking is not None:
+        raise ValueError(
+            f"{lacking.path}: training sequence without GT poses; the constant-velocity "
+            "baseline needs the GT poses of every training sequence"
+        )
     steps = pose_baseline_steps([s.poses for s in train_seqs])
     velocity = steps[CONSTANT_VELOCITY]
     out: dict[str, Any] = {
@@ -135,6 +172,8 @@ def evaluate_pose(
         },
         "sequences": {},
     }
+    if without_gt:
+        out["without_gt"] = without_gt
     panels = []
     for name in tqdm(names, desc=f"eval_pose {scene}", unit="seq"):
         seq = load_sequence(root, name)

@@ -274,6 +274,13 @@ def _open_inputs(
     val_names = read_split(paths.processed_root, "val", scene)
     train_seqs = processed_sequences(paths.processed_root, train_names)
     val_seqs = processed_sequences(paths.processed_root, val_names)
+    if params.train.mode == "supervised":
+        lacking = next((s for s in train_seqs if not s.has_depth()), None)
+        if lacking is not None:
+            raise StageError(
+                f"{lacking.path}: train.mode supervised needs GT depth, this training sequence "
+                "has none (a source without GT trains self_supervised)"
+            )
     return cache, train_seqs, val_seqs
 
 

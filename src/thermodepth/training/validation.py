@@ -27,7 +27,7 @@ import torch
 
 from thermodepth.data.processed import ProcessedSequence
 from thermodepth.mapcache import MappingCache
-from thermodepth.metric_keys import POSE_BASELINES
+from thermodepth.metric_keys import DEPTH_METRIC_KEYS, POSE_BASELINES
 from thermodepth.metrics import (
     NoValidPixelsError,
     depth_errors,
@@ -73,6 +73,12 @@ def pose_selection_score(pose: Mapping[str, float], static: Mapping[str, float])
     )
 
 
+def _no_depth_errors() -> dict[str, float]:
+    """:func:`mean_depth_errors`' keys, all NaN, ``n_images`` 0: no GT to score against."""
+    nan = float("nan")
+    return {**dict.fromkeys((*DEPTH_METRIC_KEYS, "ratio_median", "ratio_std"), nan), "n_images": 0}
+
+
 def _repeated_step(step: np.ndarray) -> Callable[[ProcessedSequence], np.ndarray]:
     """A pose baseline's relative poses of a sequence: ``step`` ``[4, 4]`` between every pair."""
     return lambda seq: constant_relative_poses(step, len(seq))
@@ -111,13 +117,36 @@ class Validator:
         *,
         train_sequences: Sequence[ProcessedSequence],
     ) -> None:
-        if not sequences:
-            raise ValueError(f"validation: no val_{scene} sequences")
         self.sequences = list(sequences)
         self.params = params
         self.min_depth = params.eval.min_depth
         self.max_depth = params.eval.max_depth[scene]
         self.snippet = VAL_POSE_SNIPPET
+        # Sources without GT (extract.format folder, vividpp) train self-supervised: depth and
+        # pose validation need GT depth and poses of the validation sequences and, for the
+        # baselines, of the training sequences; without them every metric is NaN, no best_*.pt
+        # is chosen (NaN never improves) and last.pt is the result.
+        lacking = [s.name for s in (*self.sequences, *train_sequences) if not s.has_gt]
+        self.skipped: str | None = None
+        if not self.sequences and not lacking:
+            raise ValueError(f"validation: no val_{scene} sequences")
+        if lacking or not self.sequences:
+            self.skipped = (
+                f"validation skipped: no GT depth/poses in {', '.join(lacking[:3])}"
+                f"{', ...' if len(lacking) > 3 else ''}"
+                if lacking
+                else f"validation skipped: no val_{scene} sequences"
+            ) + "; metrics are NaN, no best_depth.pt/best_pose.pt, use last.pt"
+            print(f"train {scene}: {self.skipped}")
+            self.images: list[ValidationImage] = []
+            self.layout_prior = np.zeros((0, 0), dtype=np.float32)
+            self.constant_baseline = _no_depth_errors()
+            self.layout_baseline = _no_depth_errors()
+            nan_pose = snippet_summary([])
+            self.pose_baselines = {name: dict(nan_pose) for name in POSE_BASELINES}
+            for summary in self.pose_baselines.values():
+                summary["pose_score"] = float("nan")
+            return
         self.images = self._pick_images(cache, params.train.num_val_images)
         self.layout_prior = layout_prior(train_sequences, self.min_depth, self.max_depth)
         self.constant_baseline, self.layout_baseline = self._depth_baselines(
@@ -238,8 +267,15 @@ class Validator:
             ``n_images``); pose: ``ate``, ``re`` (means over the snippets), ``ate_nonneg``,
             ``negative_scale_fraction``, ``n_snippets`` (see
             :func:`~thermodepth.metrics.snippet_summary`) and ``pose_score``
-            (:func:`pose_selection_score`, the ``best_pose`` criterion).
+            (:func:`pose_selection_score`, the ``best_pose`` criterion). All NaN when
+            validation is :attr:`skipped` (no GT).
         """
+        nan = float("nan")
+        if self.skipped is not None:
+            out = _no_depth_errors()
+            out.update(dict.fromkeys(("ate", "re", "ate_nonneg", "negative_scale_fraction"), nan))
+            out.update(n_snippets=0, pose_score=nan)
+            return out
         model.eval()
         rows = []
         relative: dict[str, np.ndarray] = {}
