@@ -356,7 +356,10 @@ def test_validation_without_gt_is_skipped_with_nan_metrics(tmp_path: Path) -> No
     metrics = validator.run(None)  # type: ignore[arg-type]  # never called without GT
     assert math.isnan(metrics["abs_rel"]) and math.isnan(metrics["pose_score"])
     assert metrics["n_images"] == 0
-    assert not validator.verdicts(metrics)["beats_layout_prior"]
+    verdicts = validator.verdicts(metrics)
+    assert (
+        not verdicts["beats_layout_prior"] and verdicts["validation_skipped"] == validator.skipped
+    )
 
 
 def test_eval_stages_skip_sequences_without_gt(tmp_path: Path) -> None:

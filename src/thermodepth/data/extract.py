@@ -23,6 +23,7 @@ import logging
 import os
 import shutil
 from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -387,7 +388,6 @@ def extract(raw_root: str | Path, out_dir: str | Path, params: ExtractParams) ->
         ) from None
     if params.format != "vivid":
         return _extract_source(root, out, params)
-    size = (params.height, params.width)
     source, names = _discover(root)
     warns: list[str] = []
     subsets = (vivid.WELL_LIT_SEQ, vivid.UPSTREAM_WELL_LIT_SEQ)
@@ -417,32 +417,56 @@ def extract(raw_root: str | Path, out_dir: str | Path, params: ExtractParams) ->
         jobs.append(job(name=lit_source, out_name=vivid.WELL_LIT_SEQ, only_stems=lit_stems))
 
     with atomic_dir(out, WRITER) as tmp:
-        results = run_jobs(
-            functools.partial(process_sequence, out_root=tmp), jobs, params.workers, "extract"
-        )
-        stats = {j.out_name: r for j, r in zip(jobs, results, strict=True)}
-        dropped = {n for n, s in stats.items() if s["kept_frames"] < MIN_KEPT_FRAMES}
-        for name in sorted(dropped):
-            kept, total = stats[name]["kept_frames"], stats[name]["source_frames"]
-            _warn(
-                f"sequence '{name}': {kept} of {total} frames kept (min_speed "
-                f"{params.min_speed}), fewer than {MIN_KEPT_FRAMES}; skipped",
-                warns,
-            )
+        fn = functools.partial(process_sequence, out_root=tmp)
+        stats, dropped = _run_jobs(fn, jobs, [j.out_name for j in jobs], params, warns)
         files = _write_splits(tmp, plan, dropped, root, params.min_speed)
-        manifest = {
-            "format": MANIFEST_FORMAT,
-            "source": {"root": str(raw_root), "layout": source},
-            # Without workers: the output does not depend on it.
-            "params": {k: v for k, v in to_dict(params).items() if k != "workers"},
-            "size": list(size),
-            "sequences": {n: s for n, s in sorted(stats.items()) if n not in dropped},
-            "dropped": sorted(dropped),
-            "splits": files,
-            "warnings": warns,
-        }
+        manifest = _manifest(str(raw_root), source, params, stats, dropped, files, warns)
         write_json(tmp / MANIFEST, manifest)
     return manifest
+
+
+def _run_jobs(
+    fn: Callable[[Any], dict[str, Any]],
+    jobs: Sequence[Any],
+    names: list[str],
+    params: ExtractParams,
+    warns: list[str],
+) -> tuple[dict[str, dict[str, Any]], set[str]]:
+    """Run one job per output sequence; ``(statistics by name, names dropped for too few
+    kept frames)``, each drop warned."""
+    results = run_jobs(fn, list(jobs), params.workers, "extract")
+    stats = dict(zip(names, results, strict=True))
+    dropped = {n for n, s in stats.items() if s["kept_frames"] < MIN_KEPT_FRAMES}
+    for name in sorted(dropped):
+        kept, total = stats[name]["kept_frames"], stats[name]["source_frames"]
+        _warn(
+            f"sequence '{name}': {kept} of {total} frames kept (min_speed "
+            f"{params.min_speed}), fewer than {MIN_KEPT_FRAMES}; skipped",
+            warns,
+        )
+    return stats, dropped
+
+
+def _manifest(
+    root: str,
+    source: str,
+    params: ExtractParams,
+    stats: dict[str, dict[str, Any]],
+    dropped: set[str],
+    files: dict[str, list[str]],
+    warns: list[str],
+) -> dict[str, Any]:
+    return {
+        "format": MANIFEST_FORMAT,
+        "source": {"root": root, "layout": source},
+        # Without workers: the output does not depend on it.
+        "params": {k: v for k, v in to_dict(params).items() if k != "workers"},
+        "size": [params.height, params.width],
+        "sequences": {n: s for n, s in sorted(stats.items()) if n not in dropped},
+        "dropped": sorted(dropped),
+        "splits": files,
+        "warnings": warns,
+    }
 
 
 def _source_splits(
@@ -493,30 +517,11 @@ def _extract_source(root: Path, out: Path, params: ExtractParams) -> dict[str, A
         )
     jobs = [SourceJob(s, params.height, params.width, params.min_speed) for s in seqs]
     with atomic_dir(out, WRITER) as tmp:
-        results = run_jobs(
-            functools.partial(process_source, out_root=tmp), jobs, params.workers, "extract"
-        )
-        stats = {s.name: r for s, r in zip(seqs, results, strict=True)}
-        dropped = {n for n, s in stats.items() if s["kept_frames"] < MIN_KEPT_FRAMES}
-        for name in sorted(dropped):
-            _warn(
-                f"sequence '{name}': {stats[name]['kept_frames']} of "
-                f"{stats[name]['source_frames']} frames kept, fewer than {MIN_KEPT_FRAMES}; "
-                "skipped",
-                warns,
-            )
+        fn = functools.partial(process_source, out_root=tmp)
+        stats, dropped = _run_jobs(fn, jobs, [s.name for s in seqs], params, warns)
         files = _source_splits(seqs, dropped, root)
         for stem, names in files.items():
             write_text(tmp / f"{stem}.txt", "".join(f"{n}\n" for n in names))
-        manifest = {
-            "format": MANIFEST_FORMAT,
-            "source": {"root": str(root), "layout": params.format},
-            "params": {k: v for k, v in to_dict(params).items() if k != "workers"},
-            "size": [params.height, params.width],
-            "sequences": {n: s for n, s in sorted(stats.items()) if n not in dropped},
-            "dropped": sorted(dropped),
-            "splits": files,
-            "warnings": warns,
-        }
+        manifest = _manifest(str(root), params.format, params, stats, dropped, files, warns)
         write_json(tmp / MANIFEST, manifest)
     return manifest

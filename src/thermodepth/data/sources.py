@@ -102,6 +102,34 @@ class SourceSequence:
     motion: np.ndarray | None
 
 
+def _without_gt(
+    name: str,
+    scene: str,
+    split: Split,
+    frames: tuple[Path, ...],
+    stems: tuple[str, ...],
+    K: np.ndarray,
+    K_source: str,
+    size: tuple[int, int],
+) -> SourceSequence:
+    """A sequence with frames and intrinsics only: no GT depth or poses, every frame kept."""
+    return SourceSequence(
+        name=name,
+        scene=scene,
+        split=split,
+        groups=(),
+        frames=frames,
+        stems=stems,
+        K=K,
+        K_source=K_source,
+        size=size,
+        poses=None,
+        depth=None,
+        depth_scale=1.0,
+        motion=None,
+    )
+
+
 def _check_name(name: str, where: Path) -> str:
     if not _PLAIN_NAME.match(name):
         raise ValueError(f"{where}: sequence name {name!r} is not a plain folder name")
@@ -356,23 +384,8 @@ def read_vividpp(root: Path, warn: Callable[[str], None]) -> list[SourceSequence
             calib, K, size = calibrations[results]
             frames = _by_timestamp(seq_dir / VIVIDPP_THERMAL_DIR, warn)
             name = _check_name(f"{system}_{seq_dir.name}", seq_dir)
-            out.append(
-                SourceSequence(
-                    name=name,
-                    scene=scene,
-                    split="train",
-                    groups=(),
-                    frames=frames,
-                    stems=tuple(layout.frame_name(i + 1) for i in range(len(frames))),
-                    K=K,
-                    K_source=str(calib),
-                    size=size,
-                    poses=None,
-                    depth=None,
-                    depth_scale=1.0,
-                    motion=None,
-                )
-            )
+            stems = tuple(layout.frame_name(i + 1) for i in range(len(frames)))
+            out.append(_without_gt(name, scene, "train", frames, stems, K, str(calib), size))
     if not out:
         raise ValueError(
             f"{root}: no ViViD++ sequences (expected <system>/<seq>/{VIVIDPP_THERMAL_DIR}/*.png "
@@ -428,23 +441,9 @@ def read_folder(root: Path, warn: Callable[[str], None]) -> list[SourceSequence]
         frames = _png_frames(seq_dir)
         check_consecutive(frames)
         split: Split = "val" if re.fullmatch(rf"{scene}_val\d+", name) else "train"
-        out.append(
-            SourceSequence(
-                name=name,
-                scene=scene,
-                split=split,
-                groups=(),
-                frames=frames,
-                stems=tuple(f.stem for f in frames),
-                K=K,
-                K_source=str(root / FOLDER_INTRINSICS),
-                size=size,
-                poses=None,
-                depth=None,
-                depth_scale=1.0,
-                motion=None,
-            )
-        )
+        stems = tuple(f.stem for f in frames)
+        source = str(root / FOLDER_INTRINSICS)
+        out.append(_without_gt(name, scene, split, frames, stems, K, source, size))
     if not out:
         raise ValueError(f"{root}: no sequence folders (expected <root>/<scene>_<name>/*.png)")
     return out

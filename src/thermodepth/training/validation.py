@@ -219,7 +219,9 @@ class Validator:
         nan = float("nan")
         abs_rel, ate, re = (float(final.get(k, nan)) for k in ("abs_rel", "ate", "re"))
         static, velocity = self.pose_baselines["static"], self.pose_baselines["constant_velocity"]
+        skipped = {} if self.skipped is None else {"validation_skipped": self.skipped}
         return {
+            **skipped,
             "layout_prior": {k: float(v) for k, v in self.layout_baseline.items()},
             "beats_layout_prior": bool(abs_rel < self.layout_baseline["abs_rel"]),
             "abs_rel_gain_over_layout_prior": 1.0 - abs_rel / self.layout_baseline["abs_rel"],
