@@ -52,13 +52,17 @@ def _run(capsys: pytest.CaptureFixture[str], *args: str | Path) -> tuple[int, st
     return code, captured.out, captured.err
 
 
-def _check_outputs(out: Path, stems: list[str], checkpoint: Path, frames: np.ndarray) -> None:
+def _check_outputs(
+    out: Path, stems: list[str], checkpoint: Path, frames: np.ndarray, at_input: bool = True
+) -> None:
+    """Depth at the input's size (default) or the model's (``--resolution model``)."""
     assert sorted(p.stem for p in out.glob("*.npy")) == stems
     assert sorted(p.stem for p in out.glob("*.png")) == stems
     model, params = load_model(checkpoint, torch.device("cpu"))
     for stem, raw in zip(stems, frames, strict=True):
         depth = np.load(out / f"{stem}.npy", allow_pickle=False)
-        assert depth.shape == (H, W) and depth.dtype == np.float32
+        h, w = raw.shape if at_input else (H, W)
+        assert depth.shape == (h, w) and depth.dtype == np.float32
         # independent recomputation: the one preprocessing, one forward pass, 1 / disparity
         x = raw_to_input(
             resize_thermal(raw, H, W),
@@ -67,10 +71,12 @@ def _check_outputs(out: Path, stems: list[str], checkpoint: Path, frames: np.nda
             params.model.input_normalization,
         )
         with torch.no_grad():
-            expected = 1.0 / model(torch.from_numpy(x)[None, None])[0][0, 0].numpy()
+            disparity = model(torch.from_numpy(x)[None, None])[0][0, 0].numpy()
+        # back to the input's size: bilinear in disparity (half-pixel centres), then inverted
+        expected = 1.0 / cv2.resize(disparity, (w, h), interpolation=cv2.INTER_LINEAR)
         np.testing.assert_allclose(depth, expected, rtol=1e-4)
         image = cv2.imread(str(out / f"{stem}.png"))
-        assert image.shape == (H, 2 * W, 3)  # mapped input | colorized depth
+        assert image.shape == (h, 2 * w, 3)  # mapped input | colorized depth
 
 
 @pytest.mark.slow
@@ -97,8 +103,24 @@ def test_infer_folder_of_16bit_pngs(
         "2",
     )
     assert code == 0, err
-    assert "3 frames" in out
+    assert "3 frames at 48x60" in out and "frames/s" in out
     _check_outputs(tmp_path / "o", stems, checkpoint, frames)
+    code, out, err = _run(
+        capsys,
+        "--checkpoint",
+        checkpoint,
+        "--input",
+        folder,
+        "--output",
+        tmp_path / "o_model",
+        "--device",
+        "cpu",
+        "--resolution",
+        "model",
+    )
+    assert code == 0, err
+    assert f"3 frames at {H}x{W}" in out
+    _check_outputs(tmp_path / "o_model", stems, checkpoint, frames, at_input=False)
 
 
 @pytest.mark.slow

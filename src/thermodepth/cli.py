@@ -2,11 +2,15 @@
 
 ``thermodepth infer --checkpoint CKPT --input INPUT --output DIR`` runs a trained depth network on
 raw 16-bit thermal frames and writes, per frame, ``<stem>.npy`` (float32 ``[H, W]`` depth at the
-model's resolution) and ``<stem>.png`` (the mapped thermal input beside the magma-coloured depth).
+input's resolution, or the model's with ``--resolution model``) and ``<stem>.png`` (the mapped
+thermal input beside the magma-coloured depth); ``--engine onnx`` runs it with ONNX Runtime.
+
+``thermodepth export --checkpoint CKPT --format onnx --output FILE`` writes the depth network as
+one ONNX file (raw uint16 frames in, depth out; :mod:`thermodepth.export`).
 
 Failures a user can cause (missing/foreign checkpoint, 8-bit frames, empty folder, unreadable
 video, an output that overlaps the input, a full disk) end with one ``error: ...`` line on
-stderr and exit code 1, with ``DIR`` as it was.
+stderr and exit code 1, with ``DIR`` / ``FILE`` as it was.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +31,8 @@ if TYPE_CHECKING:  # cv2 is imported where a video is opened (`thermodepth --hel
 
 VIDEO_SUFFIXES = (".mkv", ".avi", ".mp4", ".mov", ".webm")
 INFER_WRITER = "infer"  # the marker atomic_dir leaves in --output (thermodepth.fileio)
+VIDEO_NAME = "side_by_side.mp4"  # --video: written into DIR
+DEFAULT_FPS = 10.0  # frame rate of the MP4 when the input is not a video with a known rate
 
 INFER_DESCRIPTION = """\
 Predict depth from raw thermal frames with a trained thermodepth checkpoint.
@@ -37,11 +44,17 @@ INPUT is one of:
   * a video with 16-bit gray frames (e.g. FFV1 gray16le in .mkv/.avi).
 The network needs the raw counts: 8-bit (normalized or colour-mapped) frames are refused.
 
-Frames are resized to the model's training resolution (stored in the checkpoint). For each
-frame DIR receives <stem>.npy, the float32 [H, W] depth at that resolution, and <stem>.png,
-the mapped thermal input (the checkpoint's mapping) beside the depth in magma (near = bright).
+Frames are resized to the model's training resolution (stored in the checkpoint) for the
+network; its depth is resized back to the input's resolution (bilinear in inverse depth;
+--resolution model keeps the network's). For each frame DIR receives <stem>.npy, the float32
+[H, W] depth, and <stem>.png, the mapped thermal input (the checkpoint's mapping) beside the
+depth in magma (near = bright); --video adds side_by_side.mp4 with the same images.
 Depth from a monocular network has an arbitrary global scale (the training scale); multiply
 by a known scale factor for metres. Stems are the PNG names, or 000001, 000002, ... otherwise.
+Frames are streamed: memory does not grow with the length of the input.
+
+--engine onnx runs the network with ONNX Runtime on the CPU; CKPT may then be a .pt
+checkpoint (exported in memory) or a file written by `thermodepth export`.
 
 DIR is written atomically and replaced whole: it must be new, empty, or an earlier output of
 this command, and it may not be or lie inside INPUT.
@@ -55,6 +68,7 @@ class FrameSource:
     path: Path
     kind: str  # "folder" | "npy" | "video"
     count: int
+    fps: float = DEFAULT_FPS
     _items: tuple[Path, ...] = ()
     _stack: np.ndarray | None = None
 
@@ -157,77 +171,171 @@ def open_source(path: str | Path) -> FrameSource:
 
         cap = _open_video(path)
         count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        fps = float(cap.get(cv2.CAP_PROP_FPS))
         cap.release()
-        return FrameSource(path, "video", max(count, 1))
+        return FrameSource(path, "video", max(count, 1), fps if fps > 0 else DEFAULT_FPS)
     raise ValueError(
         f"{path}: unsupported input (expected a folder of 16-bit PNGs, a .npy stack or a video "
         f"{'/'.join(VIDEO_SUFFIXES)})"
     )
 
 
+@dataclass(frozen=True)
+class InferOptions:
+    """How ``thermodepth infer`` runs (its command-line options)."""
+
+    engine: str = "torch"  # thermodepth.engines.ENGINES
+    device: str = "auto"
+    batch_size: int = 8
+    scene: str = "indoor"  # CLAHE clip limit of the displayed mapped input
+    threads: int = 0  # intra-op threads; 0 = the engine's default
+    resolution: str = "input"  # "input": depth at the frames' size; "model": training size
+    png: bool = True  # per-frame side-by-side PNGs
+    video: bool = False  # one side-by-side MP4 of all frames (VIDEO_NAME)
+
+
+@dataclass
+class InferSummary:
+    """What ``run_infer`` did: frames written, their size, wall time in total and in the engine."""
+
+    frames: int = 0
+    size: tuple[int, int] = (0, 0)
+    seconds: float = 0.0
+    engine_seconds: float = 0.0
+
+    def line(self, output: Path, engine: str) -> str:
+        """The summary line ``infer`` prints."""
+        fps = self.frames / self.seconds if self.seconds > 0 else 0.0
+        net = self.frames / self.engine_seconds if self.engine_seconds > 0 else 0.0
+        h, w = self.size
+        return (
+            f"{output}: depth for {self.frames} frames at {h}x{w} ({engine} engine): "
+            f"{fps:.1f} frames/s end to end, {net:.1f} frames/s depth alone"
+        )
+
+
+class _VideoOut:
+    """The side-by-side MP4 (mp4v), opened at the first frame (its size is known then)."""
+
+    def __init__(self, path: Path, fps: float) -> None:
+        self.path, self.fps = path, fps
+        self._writer: cv2.VideoWriter | None = None
+
+    def write(self, rgb: np.ndarray) -> None:
+        import cv2
+
+        if self._writer is None:
+            h, w = rgb.shape[:2]
+            self._writer = cv2.VideoWriter(
+                str(self.path), cv2.VideoWriter.fourcc(*"mp4v"), self.fps, (w, h)
+            )
+            if not self._writer.isOpened():
+                raise OSError(f"{self.path}: this OpenCV build cannot write an mp4v video")
+        self._writer.write(np.ascontiguousarray(rgb[:, :, ::-1]))  # OpenCV wants BGR
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.release()
+
+
 def run_infer(
-    checkpoint: Path,
-    source: FrameSource,
-    output: Path,
-    device_name: str,
-    batch_size: int,
-    scene: str,
-) -> int:
-    """Predict and write every frame of ``source``; returns the number of frames written.
+    checkpoint: Path, source: FrameSource, output: Path, options: InferOptions
+) -> InferSummary:
+    """Predict and write every frame of ``source``, streaming: at most ``batch_size`` frames
+    are held at a time, whatever the length of the input.
 
     ``output`` is written atomically (:func:`thermodepth.fileio.atomic_dir`): a bad frame in the
     middle, a full disk or a kill leaves it as it was. It must not overlap an input, and an
     existing ``output`` is replaced only if it is empty or an earlier ``infer`` output.
+
+    Depth at the input resolution (``options.resolution == "input"``) is the network's depth
+    resized in inverse depth, bilinearly (:func:`thermodepth.metrics.resize_depth`, the way the
+    evaluation and upstream resize predictions to the GT size).
     """
     from tqdm import tqdm
 
-    from thermodepth.checkpoint import load_model
     from thermodepth.data.preprocess import resize_thermal
+    from thermodepth.engines import open_engine
     from thermodepth.fileio import atomic_dir, check_disjoint, check_replaceable
     from thermodepth.mapping import apply_method
-    from thermodepth.predict import predict_depth, resolve_device
-    from thermodepth.viz import save_side_by_side
+    from thermodepth.metrics import resize_depth
+    from thermodepth.viz import save_side_by_side, side_by_side
 
     check_disjoint([output], [checkpoint, source.path])
     check_replaceable(output, INFER_WRITER)
-    model, params = load_model(checkpoint, resolve_device(device_name))
-    height, width, m = params.train.height, params.train.width, params.mapping
+    engine = open_engine(options.engine, checkpoint, options.device, options.threads)
+    m = engine.params.mapping
+    model_size = (engine.params.train.height, engine.params.train.width)
+    summary = InferSummary()
 
-    def flush(batch: list[tuple[str, np.ndarray]], out: Path) -> None:
-        raws = np.stack([resize_thermal(raw, height, width) for _, raw in batch])
-        depths = predict_depth(model, raws, params, batch_size=len(batch))
-        for (stem, _), raw, depth in zip(batch, raws, depths, strict=True):
+    def flush(batch: list[tuple[str, np.ndarray]], out: Path, video: _VideoOut | None) -> None:
+        # Resized here, not in the engine: a folder's frames may differ in size.
+        frames = np.stack([resize_thermal(raw, *model_size) for _, raw in batch])
+        tick = time.perf_counter()
+        depths = engine.predict(frames)
+        summary.engine_seconds += time.perf_counter() - tick
+        for (stem, raw), depth in zip(batch, depths, strict=True):
             if not np.isfinite(depth).all():
                 raise ValueError(
                     f"{checkpoint}: the network gave non-finite depth for frame {stem} "
                     f"({int((~np.isfinite(depth)).sum())} pixels); nothing written"
                 )
+            if options.resolution == "input":
+                depth = resize_depth(depth, *raw.shape).astype(np.float32)
+            summary.size = (depth.shape[0], depth.shape[1])
             with (out / f"{stem}.npy").open("wb") as fh:
                 np.save(fh, depth.astype(np.float32))  # via a handle: np.save adds no suffix
-            mapped = apply_method(raw[None], m.method, m.n_bins, m.clip_limit[scene], m.tile_grid)
-            save_side_by_side(mapped[0], depth, out / f"{stem}.png")
+            if not (options.png or video):
+                continue
+            shown = raw if options.resolution == "input" else resize_thermal(raw, *depth.shape)
+            mapped = apply_method(
+                shown[None], m.method, m.n_bins, m.clip_limit[options.scene], m.tile_grid
+            )
+            if options.png:
+                save_side_by_side(mapped[0], depth, out / f"{stem}.png")
+            if video is not None:
+                video.write(side_by_side(mapped[0], depth))
 
-    written = 0
     batch: list[tuple[str, np.ndarray]] = []
+    start = time.perf_counter()
     with (
         atomic_dir(output, INFER_WRITER) as tmp,
-        tqdm(total=source.count, desc="infer", unit="frame") as bar,
+        tqdm(total=source.count, desc=f"infer ({options.engine})", unit="frame") as bar,
     ):
-        for stem, raw in source.frames():
-            batch.append((stem, raw))
-            if len(batch) == batch_size:
-                flush(batch, tmp)
-                written += len(batch)
+        video = _VideoOut(tmp / VIDEO_NAME, source.fps) if options.video else None
+        try:
+            for item in source.frames():
+                batch.append(item)
+                if len(batch) == options.batch_size:
+                    flush(batch, tmp, video)
+                    summary.frames += len(batch)
+                    bar.update(len(batch))
+                    batch = []
+            if batch:
+                flush(batch, tmp, video)
+                summary.frames += len(batch)
                 bar.update(len(batch))
-                batch = []
-        if batch:
-            flush(batch, tmp)
-            written += len(batch)
-            bar.update(len(batch))
-    return written
+        finally:
+            if video is not None:
+                video.close()
+    summary.seconds = time.perf_counter() - start
+    return summary
+
+
+EXPORT_DESCRIPTION = """\
+Write a checkpoint's depth network as one ONNX file (opset 17, dynamic batch and image size).
+
+The graph takes raw uint16 frames [N, H, W] (H and W multiples of 8; the checkpoint's training
+resolution train.height x train.width is what it was trained for) and returns float32 depth
+[N, H, W]; the checkpoint's input normalization (fixed or robust) is inside the graph. The
+checkpoint's params are stored in the file's metadata (key thermodepth.params, JSON). FILE is
+written atomically. See docs/inference.md.
+"""
 
 
 def _build_parser() -> argparse.ArgumentParser:
+    from thermodepth.engines import ENGINES
+
     parser = argparse.ArgumentParser(
         prog="thermodepth",
         description="Self-supervised depth and ego-motion from raw thermal video.",
@@ -240,23 +348,81 @@ def _build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     infer.add_argument(
-        "--checkpoint", type=Path, required=True, help="a thermodepth .pt checkpoint"
+        "--checkpoint",
+        type=Path,
+        required=True,
+        help="a thermodepth .pt checkpoint (or, with --engine onnx, an exported .onnx file)",
     )
     infer.add_argument(
         "--input", type=Path, required=True, help="folder of 16-bit PNGs, .npy stack or video"
     )
     infer.add_argument("--output", type=Path, required=True, help="folder for .npy and .png files")
     infer.add_argument(
+        "--engine", choices=ENGINES, default="torch", help="eager PyTorch or ONNX Runtime (CPU)"
+    )
+    infer.add_argument(
         "--device", choices=("auto", "cpu", "cuda"), default="auto", help="default: auto"
     )
+    infer.add_argument(
+        "--threads", type=int, default=0, help="intra-op CPU threads (default 0: engine default)"
+    )
     infer.add_argument("--batch-size", type=int, default=8, help="frames per forward pass")
+    infer.add_argument(
+        "--resolution",
+        choices=("input", "model"),
+        default="input",
+        help="size of the written depth: the input frames' (default) or the network's",
+    )
+    infer.add_argument(
+        "--video", action="store_true", help=f"also write {VIDEO_NAME} (mapped input | depth)"
+    )
+    infer.add_argument("--no-png", action="store_true", help="skip the per-frame PNGs")
     infer.add_argument(
         "--scene",
         choices=("indoor", "outdoor"),
         default="indoor",
         help="CLAHE clip limit of the displayed mapped input (display only; default indoor)",
     )
+    export = sub.add_parser(
+        "export",
+        help="write a checkpoint's depth network as an ONNX file",
+        description=EXPORT_DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    export.add_argument("--checkpoint", type=Path, required=True, help="a thermodepth .pt file")
+    export.add_argument("--format", choices=("onnx",), default="onnx", help="default: onnx")
+    export.add_argument("--output", type=Path, required=True, help="the .onnx file to write")
     return parser
+
+
+def _infer(args: argparse.Namespace) -> str:
+    if args.batch_size < 1:
+        raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
+    if args.threads < 0:
+        raise ValueError(f"--threads must be >= 0, got {args.threads}")
+    if not args.checkpoint.is_file():
+        raise ValueError(f"{args.checkpoint}: checkpoint not found")
+    source = open_source(args.input)
+    options = InferOptions(
+        engine=args.engine,
+        device=args.device,
+        batch_size=args.batch_size,
+        scene=args.scene,
+        threads=args.threads,
+        resolution=args.resolution,
+        png=not args.no_png,
+        video=args.video,
+    )
+    summary = run_infer(args.checkpoint, source, args.output, options)
+    return summary.line(args.output, args.engine)
+
+
+def _export(args: argparse.Namespace) -> str:
+    from thermodepth.export import ONNX_OPSET, export_onnx
+
+    path = export_onnx(args.checkpoint, args.output)
+    size = path.stat().st_size / 2**20
+    return f"{path}: ONNX opset {ONNX_OPSET}, {size:.1f} MiB (input raw uint16 [N, H, W])"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -264,23 +430,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     from thermodepth.stage import USER_ERRORS, format_error
 
     args = _build_parser().parse_args(argv)
-    if args.batch_size < 1:
-        print(f"error: --batch-size must be >= 1, got {args.batch_size}", file=sys.stderr)
-        return 2
     try:
-        if not args.checkpoint.is_file():
-            raise ValueError(f"{args.checkpoint}: checkpoint not found")
-        source = open_source(args.input)
-        written = run_infer(
-            args.checkpoint, source, args.output, args.device, args.batch_size, args.scene
-        )
+        line = _infer(args) if args.command == "infer" else _export(args)
     except USER_ERRORS as err:  # CheckpointError is a ValueError; OSError: disk full, ...
         print(f"error: {format_error(err)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    print(f"{args.output}: depth for {written} frames")
+    print(line)
     return 0
 
 

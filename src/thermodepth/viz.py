@@ -126,13 +126,19 @@ def save_qualitative_figure(rows: Sequence[QualitativeRow], path: str | Path, ti
     return save_figure(fig, path)
 
 
-def save_side_by_side(mapped: np.ndarray, depth: np.ndarray, path: str | Path) -> Path:
-    """Inference output image: mapped input and colorized depth side by side (PNG, no axes)."""
+def side_by_side(mapped: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """Mapped input uint8 ``[H, W]`` beside colorized depth ``[H, W]`` → uint8 RGB ``[H, 2W, 3]``
+    (the inference PNGs and video frames)."""
     if mapped.shape != depth.shape:
         raise ValueError(
-            f"save_side_by_side: mapped {mapped.shape} and depth {depth.shape} differ in size"
+            f"side_by_side: mapped {mapped.shape} and depth {depth.shape} differ in size"
         )
-    image = np.concatenate([gray_to_rgb(mapped), colorize_depth(depth, invalid_black=False)], 1)
+    return np.concatenate([gray_to_rgb(mapped), colorize_depth(depth, invalid_black=False)], 1)
+
+
+def save_side_by_side(mapped: np.ndarray, depth: np.ndarray, path: str | Path) -> Path:
+    """Inference output image: :func:`side_by_side` as a PNG (no axes)."""
+    image = side_by_side(mapped, depth)
     path = Path(path)
     with atomic_path(path) as tmp:
         plt.imsave(tmp, image, format="png")
