@@ -9,6 +9,7 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -31,6 +32,7 @@ from thermodepth.export import (
     onnx_params,
     read_metadata,
 )
+from thermodepth.metrics import depth_errors
 from thermodepth.params import Params, load_params
 from thermodepth.synth import render_sequence
 
@@ -272,3 +274,39 @@ def test_long_video_streams_in_bounded_memory(tmp_path: Path) -> None:
         cap.release()
         assert ok and image.shape == (h, 2 * w, 3)
     assert peaks[2000] - peaks[200] < 16 * 1024, peaks
+
+
+@pytest.mark.slow
+def test_int8_export_within_stated_tolerance(
+    processed_vivid: Callable[..., Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--int8-calibration``: QDQ convolutions calibrated on the training split; on synthetic
+    frames its depth stays within 2 % of the float model per pixel (median) and its AbsRel
+    against the renderer's GT within 1 % relative (the tolerance docs/inference.md states)."""
+    root = processed_vivid(n_frames=4, h=H, w=W)
+    ckpt = save_test_checkpoint(tmp_path / "best_depth.pt", _params())
+    out = tmp_path / "int8.onnx"
+    code, stdout, err = _run(
+        capsys, "export", "--checkpoint", ckpt, "--output", out,
+        "--int8-calibration", root, "--calibration-frames", "8",
+    )  # fmt: skip
+    assert code == 0, err
+    assert "int8" in stdout
+    proto = onnx.load(str(out))
+    assert sum(n.op_type == "QuantizeLinear" for n in proto.graph.node) > 10
+    assert read_metadata(out)["thermodepth.quantization"].startswith("int8")
+    assert onnx_params(out) == load_model(ckpt, torch.device("cpu"))[1]
+
+    base = load_params(ROOT / "params.yaml").synth
+    seq = render_sequence("indoor_robust_global", dataclasses.replace(base, height=H, width=W), 4)
+    expected = _eager_depth(ckpt, seq.frames)
+    got = OnnxEngine(out, threads=1).predict(seq.frames)
+    assert np.median(np.abs(got - expected) / expected) < 0.02
+    lo, cap = 0.1, 10.0
+    abs_rel = [
+        np.mean(
+            [depth_errors(gt, d, lo, cap)["abs_rel"] for gt, d in zip(seq.depth, pred, strict=True)]
+        )
+        for pred in (expected, got)
+    ]
+    assert abs(abs_rel[1] / abs_rel[0] - 1) < 0.01, abs_rel

@@ -54,11 +54,13 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> dict:
 
 @pytest.fixture(scope="module")
 def infer_depth(store: dict, tmp_path_factory: pytest.TempPathFactory) -> np.ndarray:
-    """``thermodepth infer`` on the frames, as the CLI writes them."""
+    """``thermodepth infer`` on the frames, as the CLI writes them at the model's resolution
+    (the pyfunc model's output contract; infer's default is the input's resolution)."""
     out = tmp_path_factory.mktemp("infer")
     stack = out / "frames.npy"
     np.save(stack, store["frames"])
     argv = ["infer", "--checkpoint", str(store["ckpt"]), "--input", str(stack)]
+    argv += ["--resolution", "model"]
     assert cli.main([*argv, "--output", str(out / "depth"), "--device", "cpu"]) == 0
     return np.stack([np.load(p) for p in sorted((out / "depth").glob("*.npy"))])
 

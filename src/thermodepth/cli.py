@@ -392,6 +392,20 @@ def _build_parser() -> argparse.ArgumentParser:
     export.add_argument("--checkpoint", type=Path, required=True, help="a thermodepth .pt file")
     export.add_argument("--format", choices=("onnx",), default="onnx", help="default: onnx")
     export.add_argument("--output", type=Path, required=True, help="the .onnx file to write")
+    export.add_argument(
+        "--int8-calibration",
+        type=Path,
+        default=None,
+        metavar="PROCESSED_ROOT",
+        help="quantize the convolutions to int8, calibrated on frames of this processed "
+        "dataset's training split (train_<scene>.txt)",
+    )
+    export.add_argument(
+        "--scene", choices=("indoor", "outdoor"), default="indoor", help="calibration split"
+    )
+    export.add_argument(
+        "--calibration-frames", type=int, default=64, help="int8 calibration frames (64)"
+    )
     return parser
 
 
@@ -420,9 +434,14 @@ def _infer(args: argparse.Namespace) -> str:
 def _export(args: argparse.Namespace) -> str:
     from thermodepth.export import ONNX_OPSET, export_onnx
 
-    path = export_onnx(args.checkpoint, args.output)
+    if args.calibration_frames < 1:
+        raise ValueError(f"--calibration-frames must be >= 1, got {args.calibration_frames}")
+    path = export_onnx(
+        args.checkpoint, args.output, args.int8_calibration, args.scene, args.calibration_frames
+    )
     size = path.stat().st_size / 2**20
-    return f"{path}: ONNX opset {ONNX_OPSET}, {size:.1f} MiB (input raw uint16 [N, H, W])"
+    kind = "int8" if args.int8_calibration else "float32"
+    return f"{path}: ONNX opset {ONNX_OPSET}, {kind}, {size:.1f} MiB (input raw uint16 [N, H, W])"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
