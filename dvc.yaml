@@ -140,6 +140,8 @@ stages:
         - train.loss_image_order
         - train.pose_lr_scale
         - train.threads
+        - train.distributed.world_size  # the shards change the weights (not backend: transport)
+        - train.distributed.batch_norm
         - eval.min_depth      # validation depth caps (best_depth selection); no other eval key
         - eval.max_depth.${item}
       outs:

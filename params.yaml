@@ -102,6 +102,16 @@ train:                      # training loop (stage: train); paper setup: profile
                             # upstream: PyTorch's default, one thread per core)
   keep_previous: 2          # set-aside runs kept in checkpoints/<scene>.previous/<UTC>/ when a retrain starts (oldest deleted first;
                             # each holds last/best_depth/best_pose, ~325 MB at 256x320); 0: keep none. Not a DVC param (results unchanged)
+  distributed:              # data-parallel training (PyTorch DDP, launched by torchrun; docs/training.md "Several GPUs or machines")
+    world_size: 1           # processes sharing each global batch of batch_size samples (batch_size / world_size each; must divide it);
+                            # 1: one process, no torch.distributed (upstream). >1 from dvc repro: train.py relaunches itself as
+                            # `torchrun --standalone --nproc-per-node world_size`; several machines: torchrun by hand, nnodes x nproc-per-node
+                            # = world_size. A DVC param: the shards (and local batch-norm statistics) change the weights
+    batch_norm: sync        # with world_size > 1 (ignored at 1): sync = torch.nn.SyncBatchNorm, statistics of the global batch as in one
+                            # process (CUDA only) | local = each process's own shard statistics (CPU too; differs from one process, measured
+                            # in docs/training.md; the checkpoint holds rank 0's running statistics). A DVC param
+    backend: auto           # torch.distributed backend: auto (nccl on CUDA, gloo on CPU) | gloo | nccl (CUDA only).
+                            # Transport only (the same gradient sums), so not a DVC param
 
 eval:                       # depth and pose evaluation (stages: eval_depth, eval_pose)
   min_depth: 1.0e-3         # Eigen min depth

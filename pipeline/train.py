@@ -7,16 +7,25 @@
 Network inputs are the raw frames of the processed sequences, loss images the mapped groups of
 the mapping cache (map stage); hyperparameters are ``model``, ``loss`` and ``train`` of
 params.yaml. A run killed part-way resumes from ``<checkpoint_dir>/last.pt`` on the next call.
+
+With ``train.distributed.world_size`` W > 1 the script relaunches itself as W local torchrun
+workers (``torchrun --standalone --nproc-per-node W``); started by torchrun (several machines,
+README), it is one worker of the job. Rank 0 holds the checkpoint folder's lock and writes.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import subprocess
+import sys
 from pathlib import Path
 
 from thermodepth.fileio import check_disjoint, exclusive_lock
 from thermodepth.params import SCENE_TYPES, load_params
+from thermodepth.predict import resolve_device
 from thermodepth.stage import run_stage
+from thermodepth.training import distributed
 from thermodepth.training.loop import TrainPaths, train
 
 
@@ -44,9 +53,21 @@ def main() -> None:
     )
     outputs = [args.checkpoint_dir, args.metrics, args.figure]
     check_disjoint(outputs, [args.processed_root, args.cache_dir, args.params])
+    world_size = params.train.distributed.world_size
+    if world_size > 1 and not distributed.launched_by_torchrun():
+        # the stage's cmd is unchanged: a data-parallel run relaunches itself under torchrun,
+        # after refusing a setting this machine cannot run (one line, not W tracebacks)
+        distributed.check_config(params.train, resolve_device(params.train.device))
+        cmd = distributed.torchrun_command(world_size, [sys.argv[0], *sys.argv[1:]])
+        sys.exit(subprocess.call(cmd))
     # One trainer per checkpoint folder: a second `dvc repro` (e.g. after killing only the dvc
-    # process) would otherwise train into the same last.pt at the same time.
-    with exclusive_lock(args.checkpoint_dir, "training"):
+    # process) would otherwise train into the same last.pt at the same time. Rank 0 writes it.
+    lock = (
+        exclusive_lock(args.checkpoint_dir, "training")
+        if distributed.env_rank() == 0
+        else contextlib.nullcontext()
+    )
+    with lock:
         train(paths, args.scene, params)
 
 

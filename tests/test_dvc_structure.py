@@ -184,6 +184,7 @@ RESULT_INVARIANT = {
     "train.device",
     "train.num_val_images",
     "train.keep_previous",
+    "train.distributed.backend",  # transport only: gloo and nccl sum the same gradients
 }
 # The params.yaml sections whose every other key changes the stage's outputs (per-scene tables:
 # only the stage's own scene type).

@@ -55,6 +55,8 @@ KEYS_ADDED: dict[tuple[str, str], Any] = {
     # such a checkpoint then uses (a result-invariant choice for eval up to float summation order).
     ("train", "threads"): 1,
     ("train", "keep_previous"): 2,
+    # one process (no torch.distributed) before data-parallel training existed
+    ("train", "distributed"): {"world_size": 1, "batch_norm": "sync", "backend": "auto"},
 }
 
 

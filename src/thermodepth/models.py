@@ -522,10 +522,13 @@ class DepthPoseNet(nn.Module):
         )
 
 
-BatchStats = dict[nn.BatchNorm2d, list[tuple[Tensor, Tensor]]]
+# SyncBatchNorm: the model's batch norms in data-parallel training with train.distributed
+# batch_norm sync (thermodepth.training.distributed); the replay treats both alike.
+BatchNormLayer = nn.BatchNorm2d | nn.SyncBatchNorm
+BatchStats = dict[BatchNormLayer, list[tuple[Tensor, Tensor]]]
 
 
-def _blend_factor(bn: nn.BatchNorm2d, count: Tensor) -> float:
+def _blend_factor(bn: BatchNormLayer, count: Tensor) -> float:
     """Weight of a batch in a running-statistics update (``count`` batches seen, this one
     included): ``momentum``, or PyTorch's cumulative average ``1 / count`` when it is None."""
     return bn.momentum if bn.momentum is not None else 1.0 / float(count)
@@ -542,13 +545,13 @@ def record_bn_batch_stats(module: nn.Module) -> Iterator[BatchStats]:
     activations cost a third of the three encoder passes. Hooks are removed on exit.
     """
     stats: BatchStats = {}
-    before: dict[nn.BatchNorm2d, tuple[Tensor, Tensor]] = {}
+    before: dict[BatchNormLayer, tuple[Tensor, Tensor]] = {}
 
-    def pre(bn: nn.BatchNorm2d, args: tuple[Tensor, ...]) -> None:
+    def pre(bn: BatchNormLayer, args: tuple[Tensor, ...]) -> None:
         if bn.training and bn.running_mean is not None and bn.running_var is not None:
             before[bn] = (bn.running_mean.clone(), bn.running_var.clone())
 
-    def post(bn: nn.BatchNorm2d, args: tuple[Tensor, ...], out: Tensor) -> None:
+    def post(bn: BatchNormLayer, args: tuple[Tensor, ...], out: Tensor) -> None:
         if bn not in before:
             return
         mean0, var0 = before.pop(bn)
@@ -561,7 +564,7 @@ def record_bn_batch_stats(module: nn.Module) -> Iterator[BatchStats]:
         stats.setdefault(bn, []).append((mean, var))
 
     handles = []
-    for bn in (m for m in module.modules() if isinstance(m, nn.BatchNorm2d)):
+    for bn in (m for m in module.modules() if isinstance(m, nn.BatchNorm2d | nn.SyncBatchNorm)):
         handles += [bn.register_forward_pre_hook(pre), bn.register_forward_hook(post)]
     try:
         yield stats

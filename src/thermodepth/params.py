@@ -235,6 +235,28 @@ class LossParams:
 
 
 @dataclass(frozen=True)
+class DistributedParams:
+    """Data-parallel training (``train.distributed``; :mod:`thermodepth.training.distributed`).
+
+    ``world_size`` processes (torchrun's ``nnodes × nproc-per-node``) share each global batch of
+    ``train.batch_size`` samples, ``batch_size / world_size`` each; DistributedDataParallel
+    averages their gradients. ``world_size`` and ``batch_norm`` change the weights (DVC params);
+    ``backend`` is transport only (the same sums), so it is neither a DVC nor a resume key.
+    Upstream trains in one process (``world_size: 1``).
+    """
+
+    world_size: int
+    # sync: torch.nn.SyncBatchNorm, statistics over the global batch (the single-process math;
+    # CUDA only in PyTorch); local: each process normalizes with its own shard's statistics
+    # (runs anywhere, results depend on world_size; the checkpoint keeps rank 0's running stats).
+    batch_norm: Literal["sync", "local"]
+    backend: Literal["auto", "gloo", "nccl"]
+
+    def __post_init__(self) -> None:
+        _positive(world_size=self.world_size)
+
+
+@dataclass(frozen=True)
 class TrainParams:
     """Training loop (stage ``train``, module ``thermodepth.training``)."""
 
@@ -262,6 +284,7 @@ class TrainParams:
     # Set-aside runs kept in checkpoints/<scene>.previous/ (each a full last/best_* set, ~325 MB
     # at the paper's size); the oldest beyond this are deleted when a new run sets one aside.
     keep_previous: int
+    distributed: DistributedParams
 
     def __post_init__(self) -> None:
         _positive(
@@ -295,6 +318,13 @@ class TrainParams:
             )
         if self.keep_previous < 0:
             raise ValueError(f"keep_previous must be >= 0, got {self.keep_previous}")
+        world = self.distributed.world_size
+        if world > self.batch_size or self.batch_size % world:
+            # the global batch is split evenly: every process needs the same number of samples
+            raise ValueError(
+                f"train.distributed.world_size {world} must divide train.batch_size "
+                f"{self.batch_size} (each process takes batch_size / world_size samples per step)"
+            )
         if self.num_workers < 0 or self.num_val_images < 0:
             raise ValueError(
                 f"num_workers and num_val_images must be >= 0, got {self.num_workers}, "

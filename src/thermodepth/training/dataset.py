@@ -291,24 +291,48 @@ class GroupDataset(torch.utils.data.Dataset):
 
 class EpochSampler(torch.utils.data.Sampler[tuple[int, int]]):
     """``samples_per_epoch`` keys ``(epoch, index)``: shuffled passes over the dataset,
-    concatenated as needed, drawn from a generator seeded by ``(seed, epoch)``."""
+    concatenated as needed, drawn from a generator seeded by ``(seed, epoch)``.
 
-    def __init__(self, dataset_size: int, samples_per_epoch: int, seed: int, epoch: int) -> None:
+    With ``world_size > 1`` (data-parallel training) this process takes every
+    ``world_size``-th key of that one order, starting at ``rank`` (DistributedSampler's strided
+    split of a shared order): the ranks' shards are disjoint, and per-rank batches of
+    ``batch_size / world_size`` consecutive shard keys together hold exactly the keys of the
+    one-process batch of the same step. The order depends on the seed and epoch only, and the
+    keys seed the augmentation, so every world size sees the same samples, augmented the same.
+    """
+
+    def __init__(
+        self,
+        dataset_size: int,
+        samples_per_epoch: int,
+        seed: int,
+        epoch: int,
+        rank: int = 0,
+        world_size: int = 1,
+    ) -> None:
         if dataset_size <= 0:
             raise ValueError("EpochSampler: the dataset is empty")
+        if not 0 <= rank < world_size or samples_per_epoch % world_size:
+            raise ValueError(
+                f"EpochSampler: rank {rank} of {world_size} processes, {samples_per_epoch} "
+                "samples per epoch (must split evenly)"
+            )
         self.dataset_size = dataset_size
         self.samples_per_epoch = samples_per_epoch
         self.seed = seed
         self.epoch = epoch
+        self.rank = rank
+        self.world_size = world_size
 
     def __len__(self) -> int:
-        return self.samples_per_epoch
+        return self.samples_per_epoch // self.world_size
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
         rng = np.random.default_rng([self.seed, _STREAM_SAMPLER, self.epoch])
         passes = -(-self.samples_per_epoch // self.dataset_size)
         order = np.concatenate([rng.permutation(self.dataset_size) for _ in range(passes)])
-        return iter((self.epoch, int(i)) for i in order[: self.samples_per_epoch])
+        shard = order[: self.samples_per_epoch][self.rank :: self.world_size]
+        return iter((self.epoch, int(i)) for i in shard)
 
 
 def worker_init(worker_id: int) -> None:
@@ -331,12 +355,18 @@ def make_loader(
     seed: int,
     epoch: int,
     num_workers: int,
+    rank: int = 0,
+    world_size: int = 1,
 ) -> torch.utils.data.DataLoader:
-    """The DataLoader of one epoch (``samples_per_epoch`` samples, last partial batch kept off)."""
-    sampler = EpochSampler(len(dataset), samples_per_epoch, seed, epoch)
+    """The DataLoader of one epoch (``samples_per_epoch`` samples, last partial batch kept off).
+
+    ``batch_size`` is the global batch; with ``world_size`` processes this one loads its shard
+    (:class:`EpochSampler`) in batches of ``batch_size / world_size``.
+    """
+    sampler = EpochSampler(len(dataset), samples_per_epoch, seed, epoch, rank, world_size)
     return torch.utils.data.DataLoader(
         dataset,
-        batch_size=batch_size,
+        batch_size=batch_size // world_size,
         sampler=sampler,
         num_workers=num_workers,
         worker_init_fn=worker_init if num_workers > 0 else None,

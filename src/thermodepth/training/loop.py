@@ -31,6 +31,7 @@ from thermodepth.models import DepthPoseNet
 from thermodepth.params import Params
 from thermodepth.predict import resolve_device
 from thermodepth.stage import StageError
+from thermodepth.training import distributed
 from thermodepth.training.dataset import (
     Augmentation,
     GroupDataset,
@@ -143,21 +144,12 @@ def _batch_to(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
     }
 
 
-def train_step(
-    model: DepthPoseNet,
-    optimizer: torch.optim.Optimizer,
-    batch: dict[str, Any],
-    params: Params,
-) -> dict[str, float]:
-    """One optimisation step on a batch of :class:`~thermodepth.training.dataset.GroupDataset`.
+def step_losses(model: DepthPoseNet, batch: dict[str, Any], params: Params) -> Any:
+    """The loss terms of one training step on a batch (forward passes and losses, no update).
 
     Each frame of the group is encoded once and its features feed both the depth decoder and
     the pose decoder (``DepthPoseNet.predict_group``); upstream ran the encoder 11 times
     (``model.encoder_bn_updates: upstream`` reproduces its batch-norm statistics).
-
-    Returns:
-        detached floats: ``loss`` and its terms, ``valid_fraction``, ``valid_pixels``,
-        ``degenerate_terms`` (see :class:`thermodepth.losses.LossTerms`).
     """
     inputs, images, K = batch["inputs"], batch["images"], batch["K"]
     if inputs.ndim != 5 or inputs.shape[2] != 1:
@@ -180,10 +172,52 @@ def train_step(
             K,
             params.loss,
         )
-    if not torch.isfinite(terms.total):
-        raise StageError(f"training: non-finite loss ({float(terms.total)}); check lr and inputs")
+    return terms
+
+
+class StepLoss(torch.nn.Module):
+    """:func:`step_losses` as a module's ``forward``, the unit DistributedDataParallel wraps:
+    DDP all-reduces the gradients of what ran inside its forward (``predict_group`` with its
+    batch-norm replay, or the supervised depth pass), whatever methods of the model it calls."""
+
+    def __init__(self, model: DepthPoseNet, params: Params) -> None:
+        super().__init__()
+        self.model = model
+        self.params = params
+
+    def forward(self, batch: dict[str, Any]) -> tuple[torch.Tensor, Any]:
+        """``(total loss, loss terms)``: the total as a top-level tensor, so that DDP's output
+        hook (unused-parameter search) sees it; backpropagate this one."""
+        terms = step_losses(self.model, batch, self.params)
+        return terms.total, terms
+
+
+def train_step(
+    model: DepthPoseNet,
+    optimizer: torch.optim.Optimizer,
+    batch: dict[str, Any],
+    params: Params,
+    parallel: torch.nn.Module | None = None,
+) -> dict[str, float]:
+    """One optimisation step on a batch of :class:`~thermodepth.training.dataset.GroupDataset`.
+
+    Args:
+        parallel: the DDP-wrapped :class:`StepLoss` of ``model`` in data-parallel training
+            (gradients averaged over the ranks during ``backward``); None in one process.
+
+    Returns:
+        detached floats: ``loss`` and its terms, ``valid_fraction``, ``valid_pixels``,
+        ``degenerate_terms`` (see :class:`thermodepth.losses.LossTerms`) of this process's batch.
+    """
+    if parallel is not None:
+        total, terms = parallel(batch)
+    else:
+        terms = step_losses(model, batch, params)
+        total = terms.total
+    if not torch.isfinite(total):
+        raise StageError(f"training: non-finite loss ({float(total)}); check lr and inputs")
     optimizer.zero_grad(set_to_none=True)
-    terms.total.backward()
+    total.backward()
     optimizer.step()
     out = terms.log_dict()
     out["valid_pixels"] = float(terms.valid_pixels)
@@ -310,31 +344,54 @@ def train(
         progress: show tqdm bars.
 
     Returns:
-        The metrics written to ``paths.metrics_path`` (empty when stopped early).
+        The metrics written to ``paths.metrics_path`` (empty when stopped early, and on every
+        rank but 0 of a data-parallel run).
+
+    With ``train.distributed.world_size > 1`` every torchrun worker calls this; rank 0 alone
+    decides the resume, validates, writes and logs (:mod:`thermodepth.training.distributed`).
     """
     tp = params.train
     # A fixed intra-op thread count: the weights depend on it (train.threads, params.yaml).
     torch.set_num_threads(tp.threads)
-    device = resolve_device(tp.device)  # the one device rule (train, eval, infer)
+    # the one device rule (train, eval, infer); each rank of a CUDA job takes GPU LOCAL_RANK
+    with distributed.process_group(tp, resolve_device(tp.device)) as (ranks, device):
+        return _train(paths, scene, params, ranks, device, project_root, stop_after_epoch, progress)
+
+
+def _train(
+    paths: TrainPaths,
+    scene: str,
+    params: Params,
+    ranks: distributed.Ranks,
+    device: torch.device,
+    project_root: Path | None,
+    stop_after_epoch: int | None,
+    progress: bool,
+) -> dict[str, Any]:
+    tp = params.train
+    main = ranks.is_main
+    progress = progress and main
     root = Path(project_root) if project_root is not None else tracking.find_project_root()
     cache, train_seqs, val_seqs = _open_inputs(paths, scene, params)
-    data_hash = data_fingerprint(paths, scene, train_seqs + val_seqs)
-    # the run id joins them once the MLflow run is open (None with tracking off)
-    fingerprints: dict[str, str | None] = {
-        "data_fingerprint": data_hash,
-        "code_fingerprint": code_fingerprint(),
-    }
-    decision = decide_resume(paths.checkpoint_dir, params, scene, data_hash)
-    print(f"train {scene}: {decision.message}")
-    paths.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+    fingerprints: dict[str, str | None] = {}
+    resume_message, resume_state = "", None
+    if main:
+        data_hash = data_fingerprint(paths, scene, train_seqs + val_seqs)
+        # the run id joins them once the MLflow run is open (None with tracking off)
+        fingerprints = {"data_fingerprint": data_hash, "code_fingerprint": code_fingerprint()}
+        decision = decide_resume(paths.checkpoint_dir, params, scene, data_hash)
+        print(f"train {scene}: {decision.message}")
+        paths.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        resume_message, resume_state = decision.message, decision.state
+    # every rank continues from rank 0's last.pt (the other nodes need not see its folder)
+    resume_state = distributed.broadcast(resume_state, ranks)
 
     seed_everything(tp.seed)
     model, optimizer = _make_model(params, device)
     st = TrainState()
-    if decision.state is not None:
-        st = _restore(
-            decision.state, model, optimizer, checkpoint_path(paths.checkpoint_dir, "last")
-        )
+    if resume_state is not None:
+        st = _restore(resume_state, model, optimizer, checkpoint_path(paths.checkpoint_dir, "last"))
+    parallel = _data_parallel(model, params, ranks, device)
 
     dataset = GroupDataset(
         train_seqs,
@@ -353,6 +410,8 @@ def train(
     )
     # epoch_size 0: one pass over the training groups per epoch (upstream's --epoch-size 0).
     iterations = tp.epoch_size or max(1, len(dataset) // tp.batch_size)
+    if not main:
+        return _train_other_rank(dataset, model, optimizer, params, ranks, st, iterations, parallel)
     validator = Validator(val_seqs, params, scene, cache, train_sequences=train_seqs)
     baseline = validator.constant_baseline
     baselines = validator.baseline_metrics()
@@ -370,7 +429,7 @@ def train(
         "mode": tp.mode,
         "device": str(device),
         "resumed_from_epoch": st.epoch,
-        "resume": decision.message,
+        "resume": resume_message,
         **_dvc_input_hashes(root, [paths.processed_root, paths.cache_dir]),
     }
     lock_hash = tracking.dvc_lock_hash(root, f"train@{scene}")
@@ -397,32 +456,10 @@ def train(
         )
         for epoch in epoch_bar:
             epoch_started = time.monotonic()
-            model.train()
-            loader = make_loader(
-                dataset,
-                tp.batch_size,
-                tp.batch_size * iterations,
-                tp.seed,
-                epoch,
-                tp.num_workers,
-            )
-            sums: dict[str, float] = {}
-            bar = tqdm(
-                loader,
-                desc=f"epoch {epoch + 1}/{tp.epochs}",
-                unit="it",
-                leave=False,
-                disable=not progress,
-            )
-            for n, batch in enumerate(bar, start=1):
-                logs = train_step(model, optimizer, _batch_to(batch, device), params)
-                st.global_step += 1
-                st.step_loss.append(logs["loss"])
-                for k, v in logs.items():
-                    sums[k] = sums.get(k, 0.0) + v
-                bar.set_postfix(loss=f"{sums['loss'] / n:.4f}")
-                run.log_metrics({f"train/{k}": v for k, v in logs.items()}, step=st.global_step)
-            means = {k: v / iterations for k, v in sums.items()}
+            means = _train_epoch(
+                dataset, model, optimizer, params, ranks, parallel, st, iterations, epoch, run,
+                progress,
+            )  # fmt: skip
             val = validator.run(model)
             model.train()
             st.epoch = epoch + 1
@@ -455,6 +492,7 @@ def train(
                 f"(static {baselines['static_ate']:.4f} / {baselines['static_re']:.4f})"
             )
             (epoch_bar.write if progress else print)(line)
+            distributed.barrier(ranks)  # the others wait in it while this rank validates
             if stop_after_epoch is not None and st.epoch >= stop_after_epoch:
                 return {}
         epoch_bar.close()
@@ -490,6 +528,104 @@ def train(
                 print(f"train {scene}: best depth model registered as {model_uri} (alias best)")
     _print_summary(scene, result, paths, time.monotonic() - started)
     return result
+
+
+def _epoch_loader(
+    dataset: GroupDataset, params: Params, ranks: distributed.Ranks, iterations: int, epoch: int
+) -> torch.utils.data.DataLoader:
+    """This rank's loader of one epoch: ``iterations`` global batches of ``train.batch_size``."""
+    tp = params.train
+    return make_loader(
+        dataset,
+        tp.batch_size,
+        tp.batch_size * iterations,
+        tp.seed,
+        epoch,
+        tp.num_workers,
+        ranks.rank,
+        ranks.world_size,
+    )
+
+
+def _train_epoch(
+    dataset: GroupDataset,
+    model: DepthPoseNet,
+    optimizer: torch.optim.Optimizer,
+    params: Params,
+    ranks: distributed.Ranks,
+    parallel: torch.nn.Module | None,
+    st: TrainState,
+    iterations: int,
+    epoch: int,
+    run: tracking.Run,
+    progress: bool,
+) -> dict[str, float]:
+    """The ``iterations`` steps of one epoch (every rank); returns the mean logs of the epoch.
+
+    ``st.global_step`` and ``st.step_loss`` advance; per-step logs (means over the global batch
+    in data-parallel training) go to ``run``."""
+    device = next(model.parameters()).device
+    model.train()
+    sums: dict[str, float] = {}
+    bar = tqdm(
+        _epoch_loader(dataset, params, ranks, iterations, epoch),
+        desc=f"epoch {epoch + 1}/{params.train.epochs}",
+        unit="it",
+        leave=False,
+        disable=not progress,
+    )
+    for n, batch in enumerate(bar, start=1):
+        logs = train_step(model, optimizer, _batch_to(batch, device), params, parallel)
+        logs = distributed.reduce_logs(logs, ranks)  # the global batch's
+        st.global_step += 1
+        st.step_loss.append(logs["loss"])
+        for k, v in logs.items():
+            sums[k] = sums.get(k, 0.0) + v
+        bar.set_postfix(loss=f"{sums['loss'] / n:.4f}")
+        run.log_metrics({f"train/{k}": v for k, v in logs.items()}, step=st.global_step)
+    return {k: v / iterations for k, v in sums.items()}
+
+
+def _train_other_rank(
+    dataset: GroupDataset,
+    model: DepthPoseNet,
+    optimizer: torch.optim.Optimizer,
+    params: Params,
+    ranks: distributed.Ranks,
+    st: TrainState,
+    iterations: int,
+    parallel: torch.nn.Module | None,
+) -> dict[str, Any]:
+    """Ranks 1..W-1: the same steps as rank 0 (the collectives must match one for one), then
+    wait at the end of every epoch while rank 0 validates and writes; nothing is written."""
+    silent = tracking.Run(None, None, "disabled")
+    for epoch in range(st.epoch, params.train.epochs):
+        _train_epoch(
+            dataset, model, optimizer, params, ranks, parallel, st, iterations, epoch, silent,
+            progress=False,
+        )  # fmt: skip
+        st.epoch = epoch + 1
+        distributed.barrier(ranks)
+    return {}
+
+
+def _data_parallel(
+    model: DepthPoseNet, params: Params, ranks: distributed.Ranks, device: torch.device
+) -> torch.nn.Module | None:
+    """The DDP-wrapped :class:`StepLoss` of ``model`` (None in one process).
+
+    ``batch_norm: sync`` converts the model's batch norms in place first (the BN replay of
+    ``model.encoder_bn_updates: upstream`` records SyncBatchNorm calls too).
+    ``find_unused_parameters``: some parameters never get a gradient — the disparity heads of
+    the scales the loss does not use (``loss`` scales), the whole pose network in supervised
+    mode — and which ones depends on the params, so DDP searches the graph every step (cheap
+    beside the convolutions; without it DDP stops at the second step waiting for them).
+    """
+    if not ranks.enabled:
+        return None
+    if params.train.distributed.batch_norm == "sync":
+        distributed.sync_batch_norm(model)
+    return distributed.data_parallel(StepLoss(model, params), ranks, device, True)
 
 
 def _log_val_images(

@@ -33,8 +33,14 @@ from thermodepth.checkpoint import CheckpointError, checkpoint_path, load_checkp
 from thermodepth.params import Params
 
 # Keys that cannot change the trained weights or the checkpoint choice: DataLoader workers
-# (every sample has its own generator) and the process counts of other stages.
-_IRRELEVANT = ("train.num_workers", "mapping.workers", "train.keep_previous")
+# (every sample has its own generator), the process counts of other stages and the
+# torch.distributed transport (gloo and nccl all-reduce the same gradients).
+_IRRELEVANT = (
+    "train.num_workers",
+    "mapping.workers",
+    "train.keep_previous",
+    "train.distributed.backend",
+)
 
 
 def resume_keys(params: dict[str, Any], scene: str) -> dict[str, Any]:
