@@ -346,9 +346,12 @@ def _worker_pid(marker: str, rank: int) -> int | None:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("rank", [0, 1])
 def test_kill_one_rank_then_rerun_resumes(
-    tmp_path: Path, data: tuple[Path, Path], two_process_run: TrainPaths
+    tmp_path: Path, data: tuple[Path, Path], two_process_run: TrainPaths, rank: int
 ) -> None:
+    """kill -9 of rank 0 (the writer) or rank 1 once epoch 1's last.pt exists; the rerun
+    resumes every rank from it and ends byte-identical to the uninterrupted run."""
     marker = uuid.uuid4().hex
     paths = _paths(data, tmp_path)
     proc = _stage(data, tmp_path, _params(WORLD), marker)
@@ -356,14 +359,14 @@ def test_kill_one_rank_then_rerun_resumes(
     try:
         while proc.poll() is None and not last.exists():
             time.sleep(0.01)
-        pid = _worker_pid(marker, rank=1)
+        pid = _worker_pid(marker, rank)
         assert proc.poll() is None and pid is not None, proc.stderr.read() if proc.stderr else ""
-        os.kill(pid, signal.SIGKILL)  # rank 1, in epoch 2 (or waiting for rank 0 to finish 1)
+        os.kill(pid, signal.SIGKILL)  # in epoch 2 (or, rank 1, waiting for rank 0 to end 1)
         code, _ = _finish(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert code != 0  # torchrun stopped rank 0 too
+    assert code != 0  # torchrun stopped the other rank too
     assert load_checkpoint(last)["epoch"] == 1
     assert not paths.metrics_path.exists()
     code, err = _finish(_stage(data, tmp_path, _params(WORLD), marker))
