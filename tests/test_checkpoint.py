@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from thermodepth import checkpoint as ckpt
+from thermodepth import config
 from thermodepth.models import DepthPoseNet
 from thermodepth.params import Params, load_params
 
@@ -168,7 +169,10 @@ def test_keys_added_later_get_their_former_behaviour(
     torch.save(state, path)
     _, stored = ckpt.load_model(path, torch.device("cpu"))
     for (section, key), value in ckpt.KEYS_ADDED.items():
-        assert getattr(getattr(stored, section), key) == value, (section, key)
+        got = getattr(getattr(stored, section), key)
+        # a nested section (train.distributed) comes back as its dataclass
+        got = config.to_dict(got) if dataclasses.is_dataclass(got) else got
+        assert got == value, (section, key)
     # Only those keys: any other missing key still refuses the checkpoint, naming the key.
     del state["params"]["train"]["lr"]
     torch.save(state, path)
