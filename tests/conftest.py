@@ -7,6 +7,7 @@ Everything is deterministic and small (default 6 frames of 24×32 per sequence).
 from __future__ import annotations
 
 import dataclasses
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
@@ -187,3 +188,22 @@ def tiny_train_params(batch_size: int, epoch_size: int, num_val_images: int) -> 
             num_val_images=num_val_images,
         ),
     )
+
+
+def train_stage_command(
+    processed_root: Path,
+    cache_dir: Path,
+    checkpoint_dir: Path,
+    metrics: Path,
+    figure: Path,
+    scene: str,
+    params_file: Path,
+) -> list[str]:
+    """``pipeline/train.py`` with the arguments of the train stage's cmd (dvc.yaml), run by
+    this interpreter."""
+    script = Path(__file__).resolve().parents[1] / "pipeline" / "train.py"
+    return [
+        sys.executable, str(script), str(processed_root), str(cache_dir), str(checkpoint_dir),
+        "--scene", scene, "--metrics", str(metrics), "--figure", str(figure),
+        "--params", str(params_file),
+    ]  # fmt: skip

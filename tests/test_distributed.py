@@ -15,7 +15,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 import uuid
 from collections.abc import Iterator
@@ -27,7 +26,7 @@ import pytest
 import torch
 import yaml
 
-from conftest import make_processed_vivid, tiny_train_params
+from conftest import make_processed_vivid, tiny_train_params, train_stage_command
 from thermodepth import config
 from thermodepth.checkpoint import load_checkpoint
 from thermodepth.mapcache import open_cache, write_cache
@@ -96,12 +95,10 @@ def _stage(
     params_file = out / "params.yaml"
     params_file.write_text(yaml.safe_dump(config.to_dict(params)))
     paths = _paths(data, out)
-    cmd = [
-        sys.executable, str(ROOT / "pipeline" / "train.py"), str(paths.processed_root),
-        str(paths.cache_dir), str(paths.checkpoint_dir), "--scene", SCENE,
-        "--metrics", str(paths.metrics_path), "--figure", str(paths.figure_path),
-        "--params", str(params_file),
-    ]  # fmt: skip
+    cmd = train_stage_command(
+        paths.processed_root, paths.cache_dir, paths.checkpoint_dir, paths.metrics_path,
+        paths.figure_path, SCENE, params_file,
+    )  # fmt: skip
     env = {
         **os.environ,
         "THERMODEPTH_TRACKING": "off",
@@ -213,11 +210,10 @@ def test_stage_prints_one_error_line(
         )
         section[key] = value
     (tmp_path / "p.yaml").write_text(yaml.safe_dump(params_dict))
-    cmd = [
-        sys.executable, str(ROOT / "pipeline" / "train.py"), str(data[0]), str(data[1]),
-        str(tmp_path / "ck"), "--scene", SCENE, "--metrics", str(tmp_path / "m.json"),
-        "--figure", str(tmp_path / "f.png"), "--params", str(tmp_path / "p.yaml"),
-    ]  # fmt: skip
+    cmd = train_stage_command(
+        data[0], data[1], tmp_path / "ck", tmp_path / "m.json", tmp_path / "f.png", SCENE,
+        tmp_path / "p.yaml",
+    )  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "THERMODEPTH_TRACKING": "off"}
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1

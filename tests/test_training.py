@@ -9,7 +9,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,7 +20,7 @@ import pytest
 import torch
 import yaml
 
-from conftest import make_processed_vivid, tiny_train_params
+from conftest import make_processed_vivid, tiny_train_params, train_stage_command
 from thermodepth import checkpoint as ckpt_module
 from thermodepth import config
 from thermodepth.checkpoint import load_checkpoint, load_model
@@ -513,12 +512,10 @@ def test_resume_after_sigkill_equals_uninterrupted(
     params_file = tmp_path / "params.yaml"
     params_file.write_text(yaml.safe_dump(config.to_dict(tiny_params)))
     paths = _paths(data, tmp_path)
-    cmd = [
-        sys.executable, str(ROOT / "pipeline" / "train.py"), str(paths.processed_root),
-        str(paths.cache_dir), str(paths.checkpoint_dir), "--scene", SCENE,
-        "--metrics", str(paths.metrics_path), "--figure", str(paths.figure_path),
-        "--params", str(params_file),
-    ]  # fmt: skip
+    cmd = train_stage_command(
+        paths.processed_root, paths.cache_dir, paths.checkpoint_dir, paths.metrics_path,
+        paths.figure_path, SCENE, params_file,
+    )  # fmt: skip
     env = {**os.environ, "THERMODEPTH_TRACKING": "off", "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(
         cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
