@@ -419,12 +419,12 @@ def _bn_buffers(module: nn.Module) -> dict[str, torch.Tensor]:
 
 
 def _train_one_step(
-    pose_net: str, bn_updates: str
+    pose_net: str, bn_updates: str, **model_keys: Any
 ) -> tuple[DepthPoseNet, dict[str, float], nn.Module]:
     """One real train_step; returns the model, its logs and a copy of the pre-step encoder."""
     from thermodepth.training.loop import _make_model, train_step
 
-    params = _params(pose_net=pose_net, encoder_bn_updates=bn_updates)
+    params = _params(pose_net=pose_net, encoder_bn_updates=bn_updates, **model_keys)
     torch.manual_seed(0)
     model, optimizer = _make_model(params, torch.device("cpu"))
     model.train()
@@ -474,9 +474,12 @@ def test_encoder_bn_updates_upstream_equals_11_passes(pose_net: str) -> None:
 
 @pytest.mark.slow
 def test_encoder_bn_updates_has_no_effect_with_separate_encoder() -> None:
-    """Upstream's separate PoseResNet case already runs like ours: depth encoder 3×, pose 4×."""
-    once, logs_once, _ = _train_one_step("separate_encoder", "once")
-    upstream, logs_up, _ = _train_one_step("separate_encoder", "upstream")
+    """Upstream's separate PoseResNet case already runs like ours: depth encoder 3×, pose 4×
+    (upstream's call pattern: both frame orders per reference)."""
+    once, logs_once, _ = _train_one_step("separate_encoder", "once", pose_inputs="both_orders")
+    upstream, logs_up, _ = _train_one_step(
+        "separate_encoder", "upstream", pose_inputs="both_orders"
+    )
     assert logs_up == logs_once
     for (name, a), b in zip(once.state_dict().items(), upstream.state_dict().values(), strict=True):
         assert torch.equal(a, b), name
