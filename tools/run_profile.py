@@ -14,8 +14,9 @@ workspace are not touched, so ``dvc status`` stays clean. Training resumes from
 A profile that changes ``synth``, ``extract`` or ``mapping`` needs other data: it is refused (run
 it as a DVC experiment, ``dvc exp run $(python tools/apply_profile.py PROFILE --exp-args)``).
 
-    python tools/run_profile.py profiles/cpu-long.yaml --parallel \\
-        --results docs/results_cpu_long.md --figures docs/figures/cpu_long
+    python tools/run_profile.py profiles/cpu-long.yaml --parallel --results docs/results_cpu_long.md
+
+(figures stay in ``<out>/figures``: ``docs/figures`` holds the pipeline stages' outputs only).
 """
 
 from __future__ import annotations
