@@ -39,21 +39,24 @@ DATA_SECTIONS = ("synth", "extract", "mapping")  # sections that change the data
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(commands: list[list[str]], log_dir: Path) -> None:
-    """Run the commands at the same time, each logging to ``log_dir``; stop on the first failure."""
+# stage script and figure name of each step; its metrics and log are <step>_<scene>
+STEPS = {"train": ("train.py", "train"), "depth": ("eval_depth.py", "depth"),
+         "pose": ("eval_pose.py", "trajectory")}  # fmt: skip
+
+
+def _run(commands: dict[str, list[str]], log_dir: Path) -> None:
+    """Run the commands (by name) at the same time, each logging to ``<log_dir>/<name>.log``;
+    raise once all have ended if any failed."""
     env = os.environ | {"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
     procs = []
-    for cmd in commands:
-        log = log_dir / f"{Path(cmd[1]).stem}_{cmd[cmd.index('--scene') + 1]}.log"
+    for name, cmd in commands.items():
+        log = log_dir / f"{name}.log"
         print(f"$ {' '.join(cmd[1:])}  (log: {log})", flush=True)
         with open(log, "w") as fh:
-            procs.append(
-                (cmd, log, subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env))
-            )
-    failed = [(cmd, log) for cmd, log, proc in procs if proc.wait() != 0]
+            procs.append((log, subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env)))
+    failed = [str(log) for log, proc in procs if proc.wait() != 0]
     if failed:
-        names = ", ".join(str(log) for _, log in failed)
-        raise StageError(f"{len(failed)} step(s) failed; see {names}")
+        raise StageError(f"{len(failed)} step(s) failed; see {', '.join(failed)}")
 
 
 def main() -> None:
@@ -91,38 +94,24 @@ def main() -> None:
     params_file = out / "params.yaml"
     write_text(params_file, yaml.safe_dump(merged, sort_keys=False))
 
-    def stage(script: str, scene: str, metrics: str, figure: str, *paths: str) -> list[str]:
-        """One stage script's command line with the merged params and this run's outputs."""
-        return [
-            sys.executable, str(ROOT / "pipeline" / script), *paths, "--scene", scene,
-            "--params", str(params_file), "--metrics", str(out / "metrics" / f"{metrics}.json"),
-            "--figure", str(figures / f"{figure}.png"),
-        ]  # fmt: skip
+    def stage(step: str, scene: str) -> dict[str, list[str]]:
+        """``{"<step>_<scene>": command line}`` of one stage script with the merged params."""
+        script, figure = STEPS[step]
+        inputs = [str(processed)] + ([str(args.data / "mapped" / scene)] if step == "train" else [])
+        name = f"{step}_{scene}"
+        return {name: [
+            sys.executable, str(ROOT / "pipeline" / script), *inputs,
+            str(out / "checkpoints" / scene), "--scene", scene, "--params", str(params_file),
+            "--metrics", str(out / "metrics" / f"{name}.json"),
+            "--figure", str(figures / f"{figure}_{scene}.png"),
+        ]}  # fmt: skip
 
-    ckpt = {s: str(out / "checkpoints" / s) for s in args.scenes}
-    trains = [
-        stage(
-            "train.py",
-            s,
-            f"train_{s}",
-            f"train_{s}",
-            str(processed),
-            str(args.data / "mapped" / s),
-            ckpt[s],
-        )
-        for s in args.scenes
-    ]
-    for batch in [trains] if args.parallel else [[t] for t in trains]:
+    trains = [stage("train", s) for s in args.scenes]
+    for batch in [dict(kv for t in trains for kv in t.items())] if args.parallel else trains:
         _run(batch, out / "logs")
     for s in args.scenes:
-        _run(
-            [stage("eval_depth.py", s, f"depth_{s}", f"depth_{s}", str(processed), ckpt[s])],
-            out / "logs",
-        )
-        _run(
-            [stage("eval_pose.py", s, f"pose_{s}", f"trajectory_{s}", str(processed), ckpt[s])],
-            out / "logs",
-        )
+        _run(stage("depth", s), out / "logs")
+        _run(stage("pose", s), out / "logs")
     results = args.results or out / "results.md"
     figures_link = os.path.relpath(figures, results.parent)
     write_report(
