@@ -204,8 +204,8 @@ def reduce_logs(logs: dict[str, float], ranks: Ranks) -> dict[str, float]:
         return logs
     keys = sorted(logs)
     values = torch.tensor([logs[k] for k in keys], dtype=torch.float64)
-    if dist.get_backend() == "nccl":
-        values = values.cuda()
+    if dist.get_backend() == "nccl":  # NCCL reduces CUDA tensors only: this rank's GPU
+        values = values.to(torch.device("cuda", ranks.local_rank))
     dist.all_reduce(values)
     return {
         k: float(v) if k in _SUMMED_LOGS else float(v) / ranks.world_size
