@@ -103,6 +103,7 @@ stages:
         - src/thermodepth/training
         - src/thermodepth/checkpoint.py
         - src/thermodepth/models.py
+        - src/thermodepth/rotation_alignment.py
         - src/thermodepth/losses.py
         - src/thermodepth/geometry.py
         - src/thermodepth/metrics.py
@@ -175,6 +176,7 @@ stages:
         - src/thermodepth/metrics.py
         - src/thermodepth/checkpoint.py
         - src/thermodepth/models.py
+        - src/thermodepth/rotation_alignment.py
         - src/thermodepth/geometry.py
         - src/thermodepth/mapping.py
         - src/thermodepth/tracking.py
@@ -221,6 +223,7 @@ stages:
         - src/thermodepth/metrics.py
         - src/thermodepth/checkpoint.py
         - src/thermodepth/models.py
+        - src/thermodepth/rotation_alignment.py
         - src/thermodepth/geometry.py
         - src/thermodepth/mapping.py
         - src/thermodepth/tracking.py

@@ -26,4 +26,5 @@ model:
   encoder_bn_updates: upstream    # BN running statistics as after the 11 encoder passes of a step
   pose_scale: 0.01
   pose_inputs: both_orders        # pose(tgt, ref) and pose(ref, tgt) predicted separately (compute_pose_with_inv)
+  pose_prior: none                # the pose vector is the network output alone (no rotation by image alignment)
   input_normalization: fixed      # (raw / 2^14 - 0.45) / 0.225 (ArrayToTensor(max_value=2**14) + Normalize)

@@ -46,6 +46,7 @@ def model_params(
         pose_net=pose_net,  # type: ignore[arg-type]
         pose_scale=pose_scale,
         pose_inputs=pose_inputs,  # type: ignore[arg-type]
+        pose_prior="none",
         encoder_bn_updates=encoder_bn_updates,  # type: ignore[arg-type]
     )
 

@@ -72,6 +72,7 @@ UPSTREAM_VALUES = {
         "pose_net": "concat_squeeze",
         "pose_scale": 0.01,
         "pose_inputs": "both_orders",
+        "pose_prior": "none",
         "encoder_bn_updates": "upstream",
         "input_normalization": "fixed",
     },

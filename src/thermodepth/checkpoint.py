@@ -45,6 +45,7 @@ KEYS_ADDED: dict[tuple[str, str], Any] = {
     ("model", "pose_scale"): 0.01,
     ("model", "pose_inputs"): "both_orders",
     ("model", "encoder_bn_updates"): "once",
+    ("model", "pose_prior"): "none",
     ("loss", "image_normalization"): "unit",
     ("loss", "out_of_view"): "blend",
     ("loss", "smoothness"): "target_disparity",

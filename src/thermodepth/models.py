@@ -38,7 +38,8 @@ Example:
     >>> from thermodepth.params import ModelParams
     >>> p = ModelParams("resnet18", pretrained_weights=None, input_normalization="fixed",
     ...                 input_mean=0.45, input_std=0.225, pose_net="concat_squeeze",
-    ...                 pose_scale=0.01, pose_inputs="both_orders", encoder_bn_updates="once")
+    ...                 pose_scale=0.01, pose_inputs="both_orders", pose_prior="none",
+    ...                 encoder_bn_updates="once")
     >>> net = DepthPoseNet(p).eval()
     >>> img = torch.zeros(2, 1, 64, 80)
     >>> feats = net.encode(img)
@@ -60,8 +61,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from thermodepth.geometry import invert_pose_vec
+from thermodepth.geometry import invert_pose_vec, mat2pose_vec, pose_vec2mat
 from thermodepth.params import ModelParams
+from thermodepth.rotation_alignment import estimate_rotation
+from thermodepth.shapes import check_shape
 
 # Disparity = DISP_ALPHA · sigmoid + DISP_BETA, as SC-SfMLearner's DispResNet (depth ∈ [0.1, 100]).
 DISP_ALPHA = 10.0
@@ -70,6 +73,7 @@ DISP_BETA = 0.01
 POSE_NETS: tuple[str, ...] = ("squeeze_each", "concat_squeeze", "separate_encoder")
 # model.pose_inputs values; see the module docstring.
 POSE_INPUTS: tuple[str, ...] = ("both_orders", "time_ordered")
+POSE_PRIORS: tuple[str, ...] = ("none", "rotation_alignment", "rotation_from_alignment")
 # Monodepth2's pose decoder width (channels after the squeeze and in the pose convs).
 POSE_DECODER_CH = 256
 NUM_DEPTH_SCALES = 4
@@ -385,8 +389,13 @@ class DepthPoseNet(nn.Module):
             raise ValueError(
                 f"unknown pose_inputs {params.pose_inputs!r}; expected one of {POSE_INPUTS}"
             )
+        if params.pose_prior not in POSE_PRIORS:
+            raise ValueError(
+                f"unknown pose_prior {params.pose_prior!r}; expected one of {POSE_PRIORS}"
+            )
         self.pose_net = params.pose_net
         self.pose_inputs = params.pose_inputs
+        self.pose_prior = params.pose_prior
         self.encoder_bn_updates = params.encoder_bn_updates
         self.encoder = ResNetEncoder(params.encoder)
         self.depth_decoder = DepthDecoder(self.encoder.num_ch_enc)
@@ -433,6 +442,7 @@ class DepthPoseNet(nn.Module):
         ref_img: Tensor,
         features_tgt: Sequence[Tensor] | None = None,
         features_ref: Sequence[Tensor] | None = None,
+        K: Tensor | None = None,
     ) -> Tensor:
         """Pose vector ``[B, 6]`` of ``ref_T_tgt`` from frames ``[B, 1, H, W]``.
 
@@ -444,7 +454,36 @@ class DepthPoseNet(nn.Module):
             features_tgt, features_ref: their :meth:`encode` maps when already computed; the
                 shared-encoder heads reuse them instead of encoding again (same result), the
                 separate pose encoder never reads them.
+            K: ``[B, 3, 3]`` intrinsics of the frames; required with a ``model.pose_prior``
+                other than ``none``, which estimates the pair's ``ref_R_tgt`` by image
+                alignment (no gradient): ``rotation_alignment`` composes the network's pose
+                after it, ``ref_T_tgt = net_T @ [ref_R_tgt | 0]`` (the network predicts the
+                translation and a residual rotation); ``rotation_from_alignment`` takes the
+                rotation from it alone, ``ref_T_tgt = [ref_R_tgt | net_t]`` (the network's
+                rotation outputs are unused).
         """
+        vec = self._network_pose(tgt_img, ref_img, features_tgt, features_ref)
+        if self.pose_prior == "none":
+            return vec
+        if K is None:
+            raise ValueError(f"pose: model.pose_prior {self.pose_prior} needs the intrinsics K")
+        if self.pose_prior == "rotation_from_alignment":
+            vec = torch.cat([vec[:, :3], torch.zeros_like(vec[:, 3:])], dim=1)
+        check_shape("K", K, (tgt_img.shape[0], 3, 3))
+        rot = estimate_rotation(tgt_img.detach(), ref_img.detach(), K.detach())
+        prior = torch.zeros(rot.shape[0], 4, 4, dtype=vec.dtype, device=vec.device)
+        prior[:, :3, :3] = rot.to(vec.dtype)
+        prior[:, 3, 3] = 1.0
+        return mat2pose_vec(pose_vec2mat(vec) @ prior)
+
+    def _network_pose(
+        self,
+        tgt_img: Tensor,
+        ref_img: Tensor,
+        features_tgt: Sequence[Tensor] | None,
+        features_ref: Sequence[Tensor] | None,
+    ) -> Tensor:
+        """The pose network's own ``[B, 6]`` (see :meth:`pose`)."""
         _check_frame("tgt_img", tgt_img)
         _check_frame("ref_img", ref_img)
         if tgt_img.shape != ref_img.shape:
@@ -474,7 +513,9 @@ class DepthPoseNet(nn.Module):
         """``img [B, 1, H, W]`` → disparities at all 4 scales (same type in train and eval)."""
         return self.depth(self.encode(img))
 
-    def predict_group(self, tgt_img: Tensor, ref_imgs: Sequence[Tensor]) -> GroupPrediction:
+    def predict_group(
+        self, tgt_img: Tensor, ref_imgs: Sequence[Tensor], K: Tensor | None = None
+    ) -> GroupPrediction:
         """Depth of every frame and poses in both directions, encoding each frame once.
 
         The depth encoder runs once per frame (tgt, then the references in order); its features
@@ -493,6 +534,7 @@ class DepthPoseNet(nn.Module):
             ref_imgs: references, each ``[B, 1, H, W]``, in time order with the target in the
                 middle (the dataset's group order): the first ``len(ref_imgs) // 2`` precede
                 the target in time, the others follow it.
+            K: ``[B, 3, 3]`` intrinsics (needed by ``model.pose_prior: rotation_alignment``).
         """
         replay = self.training and self.shares_encoder and self.encoder_bn_updates == "upstream"
         with record_bn_batch_stats(self.encoder) if replay else nullcontext() as stats:
@@ -501,16 +543,16 @@ class DepthPoseNet(nn.Module):
         if stats is not None:
             replay_upstream_bn_updates(stats, len(ref_imgs))
         if self.pose_inputs == "both_orders":
-            poses = [self.pose(tgt_img, r, tgt_feats, f) for r, f in refs]
-            poses_inv = [self.pose(r, tgt_img, f, tgt_feats) for r, f in refs]
+            poses = [self.pose(tgt_img, r, tgt_feats, f, K) for r, f in refs]
+            poses_inv = [self.pose(r, tgt_img, f, tgt_feats, K) for r, f in refs]
         else:  # time_ordered
             poses, poses_inv = [], []
             for k, (r, f) in enumerate(refs):
                 if k < len(refs) // 2:  # ref before tgt: predict tgt_T_ref
-                    inv = self.pose(r, tgt_img, f, tgt_feats)
+                    inv = self.pose(r, tgt_img, f, tgt_feats, K)
                     fwd = invert_pose_vec(inv)
                 else:  # ref after tgt: predict ref_T_tgt
-                    fwd = self.pose(tgt_img, r, tgt_feats, f)
+                    fwd = self.pose(tgt_img, r, tgt_feats, f, K)
                     inv = invert_pose_vec(fwd)
                 poses.append(fwd)
                 poses_inv.append(inv)

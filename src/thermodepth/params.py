@@ -168,6 +168,8 @@ class MappingParams:
 InputNormalization = Literal["fixed", "robust"]
 # Frame order the pose network sees: both orders, 2 calls per pair (official) | earlier frame first.
 PoseInputs = Literal["both_orders", "time_ordered"]
+# What the pose vector is composed with: nothing (official) | a rotation by direct image alignment.
+PosePrior = Literal["none", "rotation_alignment", "rotation_from_alignment"]
 
 
 @dataclass(frozen=True)
@@ -182,6 +184,7 @@ class ModelParams:
     pose_net: Literal["squeeze_each", "concat_squeeze", "separate_encoder"]
     pose_scale: float
     pose_inputs: PoseInputs
+    pose_prior: PosePrior
     encoder_bn_updates: Literal["once", "upstream"]
 
     def __post_init__(self) -> None:

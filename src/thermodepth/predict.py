@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from thermodepth.camera import scale_intrinsics
 from thermodepth.data.preprocess import raw_to_input, resize_thermal
 from thermodepth.geometry import pose_vec2mat
 from thermodepth.metric_keys import CONSTANT_VELOCITY, STATIC
@@ -145,6 +146,7 @@ def consecutive_relative_poses(
     params: Params,
     batch_size: int = 8,
     progress: bool = False,
+    K: np.ndarray | None = None,
 ) -> np.ndarray:
     """Pose network output between consecutive frames, ``(i+1)_T_i`` for ``i = 0..N−2``.
 
@@ -154,6 +156,8 @@ def consecutive_relative_poses(
 
     Args:
         raws: ``[N, H, W]`` uint16 raw counts of a sequence in time order, ``N >= 2``.
+        K: float ``[3, 3]`` intrinsics at the raws' ``H × W`` (scaled here to the model's
+            resolution); required by ``model.pose_prior: rotation_alignment``.
 
     Returns:
         float64 ``[N − 1, 4, 4]``.
@@ -163,6 +167,10 @@ def consecutive_relative_poses(
     if batch_size < 1:
         raise ValueError(f"consecutive_relative_poses: batch_size must be >= 1, got {batch_size}")
     device = _model_device(model)
+    K_model = None
+    if K is not None:
+        size = (params.train.height, params.train.width)
+        K_model = torch.from_numpy(scale_intrinsics(K, raws.shape[1:], size)).float().to(device)
     mats = []
     starts = range(0, len(raws) - 1, batch_size)
     for start in tqdm(starts, desc="pose", unit="batch", disable=not progress, leave=False):
@@ -179,7 +187,8 @@ def consecutive_relative_poses(
         if model.shares_encoder:
             features = model.encode(imgs)
             tgt_feats, ref_feats = [f[:-1] for f in features], [f[1:] for f in features]
-        vec = model.pose(imgs[:-1], imgs[1:], tgt_feats, ref_feats)  # [B, 6], (i+1)_T_i
+        pairs_K = None if K_model is None else K_model.expand(len(imgs) - 1, 3, 3)
+        vec = model.pose(imgs[:-1], imgs[1:], tgt_feats, ref_feats, pairs_K)  # [B, 6], (i+1)_T_i
         mats.append(pose_vec2mat(vec).double().cpu().numpy())  # [B, 4, 4]
     return np.concatenate(mats)
 

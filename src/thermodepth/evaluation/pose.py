@@ -50,7 +50,9 @@ def _sequence_pose(
 ) -> tuple[dict[str, Any], TrajectoryPanel]:
     """Snippet ATE/RE (ours and the baselines') and full-trajectory errors of one sequence."""
     raws = seq.thermal_stack()
-    relative = consecutive_relative_poses(model, raws, model_params, batch_size, progress=True)
+    relative = consecutive_relative_poses(
+        model, raws, model_params, batch_size, progress=True, K=seq.K
+    )
     ours = snippet_summary(snippet_pairs(seq.poses, relative, snippet))
     baselines = {
         name: snippet_summary(

@@ -161,7 +161,7 @@ def step_losses(model: DepthPoseNet, batch: dict[str, Any], params: Params) -> A
         disps = model.depth(model.encode(inputs[:, t]))
         terms: Any = supervised_loss([1.0 / d for d in disps], batch["depth"], params.loss)
     else:
-        pred = model.predict_group(inputs[:, t], [inputs[:, i] for i in refs])
+        pred = model.predict_group(inputs[:, t], [inputs[:, i] for i in refs], K)
         terms = compute_losses(
             images[:, t],
             [images[:, i] for i in refs],

@@ -289,7 +289,7 @@ class Validator:
                 if row is not None:
                     rows.append(row)
             if len(seq) >= self.snippet:
-                relative[seq.name] = consecutive_relative_poses(model, raws, self.params)
+                relative[seq.name] = consecutive_relative_poses(model, raws, self.params, K=seq.K)
         out = mean_depth_errors(rows)
         pose = self._pose_summary(lambda seq: relative[seq.name])
         out["ate"] = pose["ate_mean"]

@@ -1,0 +1,251 @@
+"""Rotation between two frames by direct image alignment (a pure-rotation homography).
+
+For a camera that only rotates, every pixel moves by the homography ``H = K R K⁻¹`` whatever the
+depth. Indoors the rotation dominates the image motion (a hand-held or robot yaw of ~0.1 rad per
+training pair moves the 64×80 image by ~10 px, the translation's parallax by ~2 px), and a pose
+network trained from scratch in a short budget does not learn it (docs/training.md, issue 11).
+This module estimates ``ref_R_tgt`` of a frame pair without learning: a coarse-to-fine
+Gauss-Newton (Lucas-Kanade) fit of the rotation homography that makes the reference image look
+like the target, with Huber weights, on per-frame standardized images. ``model.pose_prior:
+rotation_alignment`` composes it with the pose network's output (the network predicts what the
+rotation-only warp leaves: the translation and a residual rotation); Bian et al., "Unsupervised
+depth learning in challenging indoor video: weak rectification to rescue" (2020), remove the
+rotation of indoor pairs by a classical estimate for the same reason.
+
+Conventions: ``ref_R_tgt`` maps tgt-camera rays into the ref camera (``geometry``'s
+``ref_T_tgt`` with zero translation): tgt pixel ``p`` sees what ref pixel ``K R K⁻¹ p`` sees.
+Pixel centres and ``K`` follow :mod:`thermodepth.camera`; sampling is ``grid_sample`` with
+``align_corners=True`` as the warps use. No gradient flows through the estimate.
+
+Example:
+    >>> import torch
+    >>> from thermodepth.geometry import euler2mat
+    >>> K = torch.tensor([[[60.0, 0, 39.5], [0, 60.0, 31.5], [0, 0, 1]]])
+    >>> y, x = torch.meshgrid(torch.arange(64.0), torch.arange(80.0), indexing="ij")
+    >>> ref = (torch.sin(x / 5) + torch.cos(y / 4) + torch.sin((x + y) / 9))[None, None]
+    >>> R = euler2mat(torch.tensor([[0.02, -0.08, 0.01]]))
+    >>> tgt = rotate_image(ref, R, K)
+    >>> est = estimate_rotation(tgt, ref, K)
+    >>> bool((est - R).abs().max() < 2e-3)
+    True
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from thermodepth.shapes import check_shape
+
+# Pyramid levels (each halves the resolution) and Gauss-Newton steps per level. Three levels
+# bring a 10 px shift at 64×80 to 2.5 px at the coarsest, inside Lucas-Kanade's basin.
+ALIGN_LEVELS = 3
+ALIGN_STEPS = 6
+# Huber threshold in units of the residuals' robust spread (1.4826 · MAD); 1.345: 95 % Gaussian
+# efficiency.
+HUBER_K = 1.345
+# Levenberg damping added to the Gauss-Newton normal matrix (relative to its trace / 3).
+DAMPING = 1e-4
+# Frames smaller than this (px, per side) are not downsampled further.
+MIN_LEVEL_SIZE = 8
+
+
+def standardize(img: Tensor) -> Tensor:
+    """Per frame ``asinh((img − median) / IQR)``: ``[B, 1, H, W]`` → same shape.
+
+    The alignment then does not depend on the camera's gain and offset, nor on the network's
+    input normalization (both are affine in the raw counts); hot objects are compressed instead
+    of dominating the fit.
+    """
+    check_shape("img", img, (None, 1, None, None))
+    flat = img.flatten(1)
+    q = torch.quantile(flat, torch.tensor([0.25, 0.5, 0.75], dtype=img.dtype), dim=1)
+    spread = (q[2] - q[0]).clamp_min(1e-6 * (flat.abs().amax(dim=1) + 1e-12))
+    out = torch.asinh((flat - q[1, :, None]) / spread[:, None])
+    return out.view_as(img)
+
+
+def _scaled_K(K: Tensor, factor: float) -> Tensor:
+    """Intrinsics after area-downsampling by ``factor`` (``u′ = a (u + ½) − ½``, camera.py)."""
+    out = K.clone()
+    out[:, :2, :] *= factor
+    out[:, 0, 2] += 0.5 * factor - 0.5
+    out[:, 1, 2] += 0.5 * factor - 0.5
+    out[:, 2, :] = K[:, 2, :]
+    return out
+
+
+def _rays(K: Tensor, height: int, width: int) -> Tensor:
+    """``[B, 3, H·W]`` rays ``K⁻¹ (u, v, 1)ᵀ`` of every pixel centre."""
+    v, u = torch.meshgrid(
+        torch.arange(height, dtype=K.dtype, device=K.device),
+        torch.arange(width, dtype=K.dtype, device=K.device),
+        indexing="ij",
+    )
+    pix = torch.stack([u.flatten(), v.flatten(), torch.ones_like(u.flatten())])  # [3, N]
+    return torch.linalg.inv(K) @ pix
+
+
+def _sample(img: Tensor, u: Tensor, v: Tensor) -> Tensor:
+    """Bilinear samples ``[B, C, N]`` of ``img [B, C, H, W]`` at pixel coordinates ``[B, N]``."""
+    h, w = img.shape[-2:]
+    grid = torch.stack([2 * u / (w - 1) - 1, 2 * v / (h - 1) - 1], dim=-1)[:, None]
+    return F.grid_sample(img, grid, mode="bilinear", padding_mode="border", align_corners=True)[
+        :, :, 0
+    ]
+
+
+def _skew(x: Tensor) -> Tensor:
+    """``[B, 3]`` → ``[B, 3, 3]`` cross-product matrices ``[x]×``."""
+    z = torch.zeros_like(x[:, 0])
+    return torch.stack(
+        [z, -x[:, 2], x[:, 1], x[:, 2], z, -x[:, 0], -x[:, 1], x[:, 0], z], dim=1
+    ).view(-1, 3, 3)
+
+
+def _exp_so3(x: Tensor) -> Tensor:
+    """Rodrigues: ``[B, 3]`` rotation vectors → ``[B, 3, 3]`` matrices ``exp([x]×)``."""
+    theta = x.norm(dim=1)[:, None, None]
+    small = theta < 1e-8
+    safe = torch.where(small, torch.ones_like(theta), theta)
+    a = torch.where(small, torch.ones_like(theta), torch.sin(safe) / safe)
+    b = torch.where(small, torch.full_like(theta, 0.5), (1 - torch.cos(safe)) / safe**2)
+    k = _skew(x)
+    eye = torch.eye(3, dtype=x.dtype, device=x.device)
+    return eye + a * k + b * (k @ k)
+
+
+def rotate_image(ref: Tensor, ref_R_tgt: Tensor, K: Tensor) -> Tensor:
+    """The tgt view of a pure rotation: ``out(p) = ref(K R K⁻¹ p)`` (border padding).
+
+    Args:
+        ref: ``[B, C, H, W]``.
+        ref_R_tgt: ``[B, 3, 3]``.
+        K: ``[B, 3, 3]`` intrinsics of both views.
+    """
+    check_shape("ref", ref, (None, None, None, None))
+    b, _, h, w = ref.shape
+    check_shape("ref_R_tgt", ref_R_tgt, (b, 3, 3))
+    check_shape("K", K, (b, 3, 3))
+    x = K @ ref_R_tgt @ _rays(K, h, w)  # [B, 3, N]
+    z = x[:, 2].clamp_min(1e-6)
+    return _sample(ref, x[:, 0] / z, x[:, 1] / z).view(ref.shape)
+
+
+def phase_correlation_shift(tgt: Tensor, ref: Tensor) -> Tensor:
+    """Integer shift ``d`` ``[B, 2]`` (px, ``(du, dv)``) with ``tgt(p) ≈ ref(p + d)``.
+
+    The peak of the whitened cross-power spectrum of the Hann-windowed frames (Kuglin & Hines
+    1975): a global estimate that, unlike Lucas-Kanade, has no small-motion basin.
+    """
+    _, _, h, w = tgt.shape
+    win = torch.outer(
+        torch.hann_window(h, periodic=False, dtype=tgt.dtype, device=tgt.device),
+        torch.hann_window(w, periodic=False, dtype=tgt.dtype, device=tgt.device),
+    )
+    ft = torch.fft.rfft2((tgt[:, 0] - tgt.mean(dim=(2, 3))[:, :, None]) * win)
+    fr = torch.fft.rfft2((ref[:, 0] - ref.mean(dim=(2, 3))[:, :, None]) * win)
+    cross = fr * ft.conj()
+    corr = torch.fft.irfft2(cross / cross.abs().clamp_min(1e-12), s=(h, w))
+    peak = corr.flatten(1).argmax(dim=1)
+    dv, du = peak // w, peak % w
+    dv = torch.where(dv > h // 2, dv - h, dv)
+    du = torch.where(du > w // 2, du - w, du)
+    return torch.stack([du, dv], dim=1).to(tgt.dtype)
+
+
+def _level(tgt: Tensor, ref: Tensor, K: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """What one pyramid level's steps reuse: ``tgt [B, N]``, ref with its central-difference
+    gradients ``[B, 3, H, W]``, the tgt rays ``K⁻¹ p`` ``[B, 3, N]`` and ``K``."""
+    h, w = ref.shape[-2:]
+    gx = torch.zeros_like(ref)
+    gy = torch.zeros_like(ref)
+    gx[..., 1:-1] = 0.5 * (ref[..., 2:] - ref[..., :-2])
+    gy[..., 1:-1, :] = 0.5 * (ref[..., 2:, :] - ref[..., :-2, :])
+    return tgt.flatten(1), torch.cat([ref, gx, gy], 1), _rays(K, h, w), K
+
+
+def _gauss_newton_step(level: tuple[Tensor, Tensor, Tensor, Tensor], R: Tensor) -> Tensor:
+    """One robust Gauss-Newton update of ``R`` ``[B, 3, 3]`` at one pyramid level."""
+    tgt, stack, rays, K = level
+    h, w = stack.shape[-2:]
+    X = R @ rays  # [B, 3, N] rays in the ref camera
+    z = X[:, 2].clamp_min(1e-6)
+    xn, yn = X[:, 0] / z, X[:, 1] / z
+    fx, s, fy = K[:, 0, 0, None], K[:, 0, 1, None], K[:, 1, 1, None]
+    u = fx * xn + s * yn + K[:, 0, 2, None]
+    v = fy * yn + K[:, 1, 2, None]
+    sampled = _sample(stack, u, v)  # [B, 3, N]: ref, d/du, d/dv where the rays land
+    r = sampled[:, 0] - tgt  # residual [B, N]
+    inside = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1) & (X[:, 2] > 1e-6)
+    # a = dI/dX through the projection (skew kept); for R ← exp([δ]×) R, dX/dδ = −[X]×, so
+    # dI/dδ = a · (−[X]× δ) = −a · (X × δ) = δ · (X × a).
+    gu, gv = sampled[:, 1], sampled[:, 2]
+    a0 = gu * fx / z
+    a1 = (gu * s + gv * fy) / z
+    a2 = -(gu * (fx * xn + s * yn) + gv * fy * yn) / z
+    x0, x1, x2 = X[:, 0], X[:, 1], X[:, 2]
+    J = torch.stack([x1 * a2 - x2 * a1, x2 * a0 - x0 * a2, x0 * a1 - x1 * a0], dim=-1)
+    # Huber weights, scale from the inside residuals' median absolute value (1.4826 · MAD).
+    absr = r.abs()
+    count = inside.sum(dim=1)
+    med = torch.where(inside, absr, torch.full_like(absr, float("nan"))).nanmedian(dim=1).values
+    c = (HUBER_K * 1.4826 * torch.nan_to_num(med, nan=1.0)).clamp_min(1e-6)[:, None]
+    wgt = inside.to(r.dtype) * torch.where(
+        absr <= c, torch.ones_like(absr), c / absr.clamp_min(1e-12)
+    )
+    JW = J * wgt[..., None]
+    H = JW.transpose(1, 2) @ J  # [B, 3, 3]
+    g = (JW * r[..., None]).sum(dim=1)  # [B, 3]
+    eye = torch.eye(3, dtype=H.dtype, device=H.device)
+    H = H + DAMPING * (H.diagonal(dim1=1, dim2=2).sum(-1) / 3 + 1e-12)[:, None, None] * eye
+    delta = -torch.linalg.solve(H, g[..., None])[..., 0]
+    delta = torch.where((count >= 16)[:, None], delta, torch.zeros_like(delta))
+    return _exp_so3(delta) @ R
+
+
+@torch.no_grad()
+def estimate_rotation(
+    tgt: Tensor,
+    ref: Tensor,
+    K: Tensor,
+    levels: int = ALIGN_LEVELS,
+    steps: int = ALIGN_STEPS,
+) -> Tensor:
+    """``ref_R_tgt`` ``[B, 3, 3]`` that best explains ``tgt`` as a rotated view of ``ref``.
+
+    Args:
+        tgt, ref: ``[B, 1, H, W]`` frames (any affine intensity scale: each is standardized
+            per frame by :func:`standardize`).
+        K: ``[B, 3, 3]`` intrinsics at ``H × W``.
+        levels: pyramid levels (coarsest first), each a 2× area downsampling.
+        steps: Gauss-Newton steps per level.
+
+    Returns:
+        float32/float64 (the inputs' dtype) rotation matrices, identity where a level has too
+        few overlapping pixels to fit.
+    """
+    check_shape("tgt", tgt, (None, 1, None, None))
+    if tgt.shape != ref.shape:
+        raise ValueError(f"tgt and ref differ in shape: {list(tgt.shape)} vs {list(ref.shape)}")
+    check_shape("K", K, (tgt.shape[0], 3, 3))
+    work = torch.float64
+    t0, r0, K0 = standardize(tgt.to(work)), standardize(ref.to(work)), K.to(work)
+    pyramid = [(t0, r0, K0)]
+    for _ in range(levels - 1):
+        t, r, k = pyramid[-1]
+        if min(t.shape[-2:]) < 2 * MIN_LEVEL_SIZE:
+            break
+        pyramid.append((F.avg_pool2d(t, 2), F.avg_pool2d(r, 2), _scaled_K(k, 0.5)))
+    # Start from the rotation of the global shift (centre ray: du = fx·ry, dv = −fy·rx).
+    shift = phase_correlation_shift(t0, r0)
+    init = torch.zeros(tgt.shape[0], 3, dtype=work, device=tgt.device)
+    init[:, 1] = torch.atan(shift[:, 0] / K0[:, 0, 0])
+    init[:, 0] = -torch.atan(shift[:, 1] / K0[:, 1, 1])
+    R = _exp_so3(init)
+    for t, r, k in reversed(pyramid):
+        level = _level(t, r, k)
+        for _ in range(steps):
+            R = _gauss_newton_step(level, R)
+    return R.to(tgt.dtype)

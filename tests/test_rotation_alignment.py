@@ -1,0 +1,208 @@
+"""Rotation by direct image alignment (thermodepth.rotation_alignment) and the pose prior that
+composes it with the pose network (model.pose_prior: rotation_alignment)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from test_models import model_params
+from thermodepth.geometry import euler2mat, inverse_warp, mat2euler, mat2pose_vec, pose_vec2mat
+from thermodepth.models import DepthPoseNet
+from thermodepth.rotation_alignment import (
+    estimate_rotation,
+    phase_correlation_shift,
+    rotate_image,
+    standardize,
+)
+
+H, W = 64, 80
+
+
+def _K(batch: int, focal: float = 105.0) -> torch.Tensor:
+    K = torch.tensor([[focal, 0.0, (W - 1) / 2], [0.0, focal, (H - 1) / 2], [0.0, 0.0, 1.0]])
+    return K.expand(batch, 3, 3).clone()
+
+
+def _texture(batch: int, seed: int = 0) -> torch.Tensor:
+    """``[B, 1, H, W]`` smooth random texture (blobs of a few pixels, like mapped thermal)."""
+    g = torch.Generator().manual_seed(seed)
+    coarse = torch.randn(batch, 1, H // 4, W // 4, generator=g)
+    fine = F.interpolate(coarse, size=(H, W), mode="bilinear", align_corners=False)
+    return F.avg_pool2d(fine, 3, 1, 1)
+
+
+def _rotated_view(ref: torch.Tensor, angles: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """tgt view of ``ref`` under ``ref_R_tgt = euler2mat(angles)``, by the depth warp of
+    thermodepth.geometry (an implementation independent of the one under test)."""
+    T = pose_vec2mat(torch.cat([torch.zeros_like(angles), angles], dim=1))
+    depth = torch.full((ref.shape[0], 1, *ref.shape[-2:]), 3.0)
+    warped, _ = inverse_warp(ref, depth, T, K, padding_mode="border")
+    return warped
+
+
+def test_recovers_a_known_rotation_including_large_yaw() -> None:
+    # Yaw 0.15 rad moves the image by ~16 px at focal 105: beyond Lucas-Kanade's basin on its
+    # own, so this also checks the phase-correlation start.
+    angles = torch.tensor(
+        [
+            [0.0, 0.15, 0.0],
+            [0.02, -0.09, 0.01],
+            [-0.03, 0.05, -0.02],
+            [0.01, 0.0, 0.03],
+            [0.0, 0.0, 0.0],
+        ]
+    )
+    ref = _texture(len(angles))
+    K = _K(len(angles))
+    tgt = _rotated_view(ref, angles, K)
+    est = mat2euler(estimate_rotation(tgt, ref, K))
+    assert (est - angles).abs().max() < 1e-3, est - angles
+
+
+def test_estimate_ignores_gain_and_offset_of_either_frame() -> None:
+    angles = torch.tensor([[0.01, -0.06, 0.005], [0.0, 0.04, 0.0]])
+    ref = _texture(2, seed=1)
+    K = _K(2)
+    tgt = _rotated_view(ref, angles, K)
+    plain = estimate_rotation(tgt, ref, K)
+    scaled = estimate_rotation(3.0 * tgt + 7.0, 0.2 * ref - 1.0, K)
+    assert torch.allclose(plain, scaled, atol=1e-4)
+
+
+def test_identical_frames_give_identity() -> None:
+    img = _texture(3, seed=2)
+    est = estimate_rotation(img, img, _K(3))
+    assert torch.allclose(est, torch.eye(3).expand(3, 3, 3), atol=1e-5)
+
+
+def test_phase_correlation_finds_an_integer_shift() -> None:
+    ref = _texture(1, seed=3)
+    tgt = torch.roll(ref, shifts=(-3, 7), dims=(2, 3))  # tgt(u, v) = ref(u + 7, v + 3)... wrapped
+    shift = phase_correlation_shift(standardize(tgt), standardize(ref))
+    assert shift.tolist() == [[-7.0, 3.0]] or shift.tolist() == [[7.0, -3.0]]
+    # The convention: tgt(p) = ref(p + d). With torch.roll by +s, tgt(p) = ref(p − s).
+    assert shift.tolist() == [[-7.0, 3.0]]
+
+
+def test_rotate_image_agrees_with_the_depth_warp() -> None:
+    angles = torch.tensor([[0.02, -0.05, 0.01]])
+    ref = _texture(1, seed=4)
+    K = _K(1)
+    ours = rotate_image(ref, euler2mat(angles), K)
+    theirs = _rotated_view(ref, angles, K)
+    assert torch.allclose(ours[..., 2:-2, 10:-10], theirs[..., 2:-2, 10:-10], atol=1e-4)
+
+
+def test_bad_shapes_are_refused() -> None:
+    with pytest.raises(ValueError, match="differ in shape"):
+        estimate_rotation(torch.zeros(1, 1, H, W), torch.zeros(1, 1, H, W + 8), _K(1))
+    with pytest.raises(ValueError, match="K"):
+        estimate_rotation(torch.zeros(2, 1, H, W), torch.zeros(2, 1, H, W), _K(1))
+
+
+@pytest.mark.parametrize("pose_net", ["concat_squeeze", "separate_encoder"])
+def test_pose_prior_composes_the_network_pose_after_the_estimate(pose_net: str) -> None:
+    params = dataclasses.replace(model_params(pose_net=pose_net), pose_prior="rotation_alignment")
+    net = DepthPoseNet(params).eval()
+    plain = DepthPoseNet(dataclasses.replace(params, pose_prior="none")).eval()
+    plain.load_state_dict(net.state_dict())
+    angles = torch.tensor([[0.01, -0.07, 0.0], [0.0, 0.03, 0.01]])
+    ref = _texture(2, seed=5)
+    K = _K(2)
+    tgt = _rotated_view(ref, angles, K)
+    with torch.no_grad():
+        composed = net.pose(tgt, ref, K=K)
+        own = plain.pose(tgt, ref)
+    prior = torch.eye(4).repeat(2, 1, 1)
+    prior[:, :3, :3] = estimate_rotation(tgt, ref, K)
+    expected = mat2pose_vec(pose_vec2mat(own) @ prior)
+    assert torch.allclose(composed, expected, atol=1e-6)
+    # The prior carries the rotation (the untrained network adds ~0.01-scale noise).
+    assert (composed[:, 3:] - angles).abs().max() < 0.03
+    assert (own[:, 3:] - angles).abs().max() > 0.02
+
+
+def test_pose_prior_keeps_the_gradient_of_the_network() -> None:
+    params = dataclasses.replace(model_params(), pose_prior="rotation_alignment")
+    net = DepthPoseNet(params).train()
+    ref = _texture(2, seed=6)
+    K = _K(2)
+    tgt = _rotated_view(ref, torch.tensor([[0.0, 0.05, 0.0], [0.0, -0.02, 0.0]]), K)
+    net.pose(tgt, ref, K=K).square().sum().backward()
+    grad = net.pose_decoder.pose2.weight.grad
+    assert grad is not None and grad.abs().sum() > 0
+
+
+def test_pose_prior_needs_the_intrinsics() -> None:
+    params = dataclasses.replace(model_params(), pose_prior="rotation_alignment")
+    net = DepthPoseNet(params).eval()
+    img = _texture(1)
+    with pytest.raises(ValueError, match="needs the intrinsics"):
+        net.pose(img, img)
+
+
+def test_consecutive_poses_pass_the_intrinsics_scaled_to_the_model() -> None:
+    """The pose evaluation path: raws at 2x the model size, K at that size; the prior must see
+    K scaled to the model's 64x80 (an unscaled K would double every estimated angle)."""
+    from thermodepth.camera import scale_intrinsics
+    from thermodepth.params import load_params
+    from thermodepth.predict import consecutive_relative_poses, prepare_inputs
+    from thermodepth.synth.radiometry import temperature_to_counts
+
+    params = load_params("params.yaml")
+    params = dataclasses.replace(
+        params,
+        train=dataclasses.replace(params.train, height=H, width=W),
+        model=dataclasses.replace(
+            params.model, pretrained_weights=None, pose_prior="rotation_alignment"
+        ),
+    )
+    net = DepthPoseNet(params.model).eval()
+    big = F.interpolate(_texture(1, seed=7), size=(2 * H, 2 * W), mode="bilinear")
+    K_big = _K(1, focal=210.0)
+    K_big[:, 0, 2], K_big[:, 1, 2] = (2 * W - 1) / 2, (2 * H - 1) / 2
+    angles = torch.tensor([[0.0, 0.06, 0.0], [0.01, -0.04, 0.0]])
+    frames = [big[0]]
+    for a in angles:  # each frame a rotated view of the one before
+        frames.append(_rotated_view(frames[-1][None], a[None], K_big)[0])
+    temps = 293.0 + 2.0 * torch.stack(frames)[:, 0]
+    raws = np.round(temperature_to_counts(temps.numpy())).astype(np.uint16)
+    rel = consecutive_relative_poses(net, raws, params, batch_size=2, K=K_big[0].numpy())
+    x = torch.from_numpy(prepare_inputs(raws, H, W, 0.45, 0.225, "fixed"))
+    K_small = torch.from_numpy(scale_intrinsics(K_big[0].numpy(), (2 * H, 2 * W), (H, W)))
+    with torch.no_grad():
+        expected = net.pose(x[:-1], x[1:], K=K_small.float().expand(2, 3, 3))
+    np.testing.assert_allclose(rel, pose_vec2mat(expected).double().numpy(), atol=1e-5)
+    with pytest.raises(ValueError, match="needs the intrinsics"):
+        consecutive_relative_poses(net, raws, params, batch_size=2)
+
+
+def test_predict_group_hands_the_intrinsics_to_every_pose() -> None:
+    params = dataclasses.replace(model_params(), pose_prior="rotation_alignment")
+    net = DepthPoseNet(params).eval()
+    K = _K(2)
+    before, tgt, after = (_texture(2, seed=s) for s in (8, 9, 10))
+    with torch.no_grad():
+        pred = net.predict_group(tgt, [before, after], K)
+        assert torch.allclose(pred.poses[1], net.pose(tgt, after, K=K), atol=1e-6)
+        assert torch.allclose(pred.poses_inv[0], net.pose(before, tgt, K=K), atol=1e-6)
+
+
+def test_rotation_from_alignment_takes_the_rotation_from_the_estimate_alone() -> None:
+    params = dataclasses.replace(model_params(), pose_prior="rotation_from_alignment")
+    net = DepthPoseNet(params).eval()
+    plain = DepthPoseNet(dataclasses.replace(params, pose_prior="none")).eval()
+    plain.load_state_dict(net.state_dict())
+    ref = _texture(2, seed=11)
+    K = _K(2)
+    tgt = _rotated_view(ref, torch.tensor([[0.0, 0.05, 0.01], [0.02, -0.03, 0.0]]), K)
+    with torch.no_grad():
+        T = pose_vec2mat(net.pose(tgt, ref, K=K))
+        own = plain.pose(tgt, ref)
+    torch.testing.assert_close(T[:, :3, :3], estimate_rotation(tgt, ref, K), atol=1e-6, rtol=0)
+    torch.testing.assert_close(T[:, :3, 3], own[:, :3], atol=1e-7, rtol=0)
