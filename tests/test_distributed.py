@@ -374,6 +374,9 @@ def test_kill_one_rank_then_rerun_resumes(
         assert torch.equal(resumed["model"][key], value), key
     assert torch.equal(resumed["history"]["step_loss"], reference["history"]["step_loss"])
     assert json.loads(paths.metrics_path.read_text())["global_step"] == 4
+    for name in ("last", "best_depth", "best_pose"):  # the bytes DVC hashes
+        ours, theirs = paths.checkpoint_dir, two_process_run.checkpoint_dir
+        assert (ours / f"{name}.pt").read_bytes() == (theirs / f"{name}.pt").read_bytes(), name
 
 
 # --- batch norm: SyncBatchNorm keeps the checkpoint format and the upstream replay ---------------

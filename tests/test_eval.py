@@ -12,6 +12,7 @@ baseline, which are recomputed independently here.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -701,7 +702,7 @@ def test_evaluation_runs_with_the_training_thread_count(tmp_path: Path) -> None:
 
     from conftest import tiny_train_params
     from thermodepth.checkpoint import save_checkpoint
-    from thermodepth.evaluation.common import load_evaluated
+    from thermodepth.evaluation.common import Evaluated, load_evaluated
     from thermodepth.models import DepthPoseNet
 
     params = tiny_train_params(batch_size=1, epoch_size=1, num_val_images=0)
@@ -711,8 +712,10 @@ def test_evaluation_runs_with_the_training_thread_count(tmp_path: Path) -> None:
         global_step=1, params=params, metrics={}, best={}, extra={"mlflow_run_id": "abc"},
     )  # fmt: skip
     try:
-        _, _, epoch, run_id = load_evaluated(tmp_path, "best_depth", torch.device("cpu"))
+        _, _, epoch, evaluated = load_evaluated(tmp_path, "best_depth", torch.device("cpu"))
         assert torch.get_num_threads() == 3
     finally:
         torch.set_num_threads(1)
-    assert (epoch, run_id) == (1, "abc")
+    # a checkpoint of an older version still names its run (mlflow_run_id): kept as a fallback
+    sha = hashlib.sha256((tmp_path / "best_depth.pt").read_bytes()).hexdigest()
+    assert (epoch, evaluated) == (1, Evaluated("best_depth", sha, "abc"))

@@ -172,7 +172,9 @@ def test_served_model_answers_with_the_infer_depth(store: dict, infer_depth: np.
 def test_eval_runs_nest_under_the_training_run(
     store: dict, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """An eval stage's MLflow run names the training run of its checkpoint (tag and parent)."""
+    """An eval stage's MLflow run names the training run of its checkpoint (tag and parent);
+    here through the run id a checkpoint of an older version stores (this training run carries
+    no checkpoint hash tags: the link by hash is tests/test_tracking.py's and test_training's)."""
     from mlflow.tracking import MlflowClient
 
     from thermodepth.evaluation.common import run_params
@@ -182,7 +184,11 @@ def test_eval_runs_nest_under_the_training_run(
     params = tiny_train_params(batch_size=1, epoch_size=1, num_val_images=0)
     out = {"checkpoint": "best_depth", "epoch": 1, "method": {}}
     logged = run_params(params, out)
-    tracking.log_eval_run(SCENE, "eval_depth", logged, {"m": 1.0}, [], store["run_id"])
+    sha = "0" * 64
+    linked = tracking.log_eval_run(
+        SCENE, "eval_depth", logged, {"m": 1.0}, [], "best_depth", sha, store["run_id"]
+    )
+    assert linked == store["run_id"]
     client = MlflowClient(tracking_uri=store["uri"])
     exp = client.get_experiment_by_name(f"train_{SCENE}")
     (child,) = client.search_runs([exp.experiment_id], "tags.stage = 'eval_depth'")

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -199,6 +201,60 @@ def test_read_only_store_warns_once(
         [_client(project).get_experiment_by_name("exp").experiment_id]
     )
     assert [r.info.run_name for r in runs] == ["first"]
+
+
+def _training_run(project: Path, sha: str, fail: bool = False) -> str:
+    """A training run tagged as the writer of ``best_depth.pt`` with content hash ``sha``."""
+    tags = {tracking.checkpoint_tag("best_depth"): sha}
+    run_id = None
+    with (
+        contextlib.suppress(RuntimeError),
+        tracking.start_run("train_indoor", "train", project, tags) as run,
+    ):
+        run_id = run.run_id
+        if fail:
+            raise RuntimeError("killed")
+    time.sleep(0.01)  # distinct start times (milliseconds)
+    assert run_id is not None
+    return run_id
+
+
+@pytest.mark.slow
+def test_eval_run_finds_the_training_run_by_checkpoint_hash(
+    project: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """log_eval_run links to the run tagged with the evaluated checkpoint's sha256: the newest
+    finished one when several wrote the same bytes; unlinked, saying so in one line, when none
+    did (a run id stored in an older checkpoint is the fallback)."""
+    sha, other = "a" * 64, "b" * 64
+    older = _training_run(project, sha)
+    newer = _training_run(project, sha)
+    _training_run(project, sha, fail=True)  # newest, but FAILED
+    other_run = _training_run(project, other)
+
+    def log(name: str, digest: str, stored: str | None = None) -> str | None:
+        return tracking.log_eval_run("indoor", "eval_depth", {}, {"m": 1.0}, [], name, digest,
+                                     stored, project)  # fmt: skip
+
+    assert log("best_depth", sha) == newer
+    assert "3 training runs wrote these bytes of best_depth.pt" in capsys.readouterr().out
+    assert log("best_depth", other) == other_run
+    assert capsys.readouterr().out == ""  # one match: nothing to say
+    assert log("best_pose", sha) is None  # another file's tag: no match
+    line = capsys.readouterr().out
+    assert line.count("\n") == 1 and "no training run in sqlite:///" in line
+    assert "wrote best_pose.pt (sha256 aaaaaaaaaaaa); eval run not linked" in line
+    assert log("best_pose", sha, stored=older) == older  # an older checkpoint's run id
+    client = _client(project)
+    exp = client.get_experiment_by_name("train_indoor")
+    evals = client.search_runs([exp.experiment_id], "tags.stage = 'eval_depth'",
+                               order_by=["attributes.start_time ASC"])  # fmt: skip
+    linked = [newer, other_run, None, older]
+    assert [r.data.tags.get(tracking.TAG_TRAIN_RUN) for r in evals] == linked
+    assert [r.data.tags.get(tracking.TAG_PARENT_RUN) for r in evals] == linked
+    assert {r.data.tags[tracking.TAG_EVALUATED_SHA256] for r in evals} == {sha, other}
+    # an eval run's own hash tag is another key: it is never taken for a training run
+    assert all(tracking.checkpoint_tag("best_depth") not in r.data.tags for r in evals)
 
 
 def test_switch_off_is_silent_noop(project: Path, monkeypatch: pytest.MonkeyPatch) -> None:

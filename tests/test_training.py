@@ -4,7 +4,7 @@ MLflow read-back — on a tiny processed dataset made the real way (raw → extr
 from __future__ import annotations
 
 import dataclasses
-import io
+import hashlib
 import json
 import os
 import signal
@@ -21,7 +21,6 @@ import torch
 import yaml
 
 from conftest import make_processed_vivid, tiny_train_params, train_stage_command
-from thermodepth import checkpoint as ckpt_module
 from thermodepth import config
 from thermodepth.checkpoint import load_checkpoint, load_model
 from thermodepth.data.preprocess import raw_to_input
@@ -31,7 +30,12 @@ from thermodepth.mapping import map_group
 from thermodepth.params import Params
 from thermodepth.training import dataset as ds
 from thermodepth.training.loop import TrainPaths, train
-from thermodepth.training.resume import decide_resume
+from thermodepth.training.resume import (
+    decide_resume,
+    epoch_times_path,
+    read_epoch_times,
+    write_epoch_times,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = "indoor"
@@ -388,7 +392,29 @@ def test_curves_tsv_holds_every_epoch(reference: tuple[TrainPaths, dict[str, Any
     assert float(last["abs_rel"]) == result["final"]["abs_rel"]
     seconds = [float(r["seconds"]) for r in rows]
     assert all(s > 0 for s in seconds)
-    assert seconds == pytest.approx(state["history"]["epoch_seconds"], abs=1e-3)
+    # the wall times live beside the checkpoint folder, keyed by last.pt's bytes, not in it
+    assert "epoch_seconds" not in state["history"]
+    sidecar = json.loads(epoch_times_path(paths.checkpoint_dir).read_text())
+    assert sidecar["last_sha256"] == _sha256(paths.checkpoint_dir / "last.pt")
+    assert seconds == pytest.approx(sidecar["epoch_seconds"], abs=1e-3)
+
+
+def test_epoch_times_belong_to_their_last_pt(tmp_path: Path) -> None:
+    """Wall times are read back only for the last.pt they were written with (by its sha256);
+    an older last.pt's own history.epoch_seconds is the fallback, else NaN."""
+    ckdir = tmp_path / "checkpoints" / "indoor"
+    sha, other = "a" * 64, "b" * 64
+    write_epoch_times(ckdir, sha, [1.5, 2.5])
+    assert epoch_times_path(ckdir) == tmp_path / "checkpoints" / "indoor.epoch_seconds.json"
+    assert not ckdir.exists()  # beside the DVC output, never inside it
+    assert read_epoch_times(ckdir, sha, 2) == [1.5, 2.5]
+    assert read_epoch_times(ckdir, sha, 1) == [1.5]
+    assert read_epoch_times(ckdir, sha, 3, stored=[9.0])[:2] == [1.5, 2.5]
+    unknown = read_epoch_times(ckdir, other, 2)
+    assert len(unknown) == 2 and all(np.isnan(unknown))
+    assert read_epoch_times(ckdir, other, 2, stored=[7.0, 8.0]) == [7.0, 8.0]
+    epoch_times_path(ckdir).write_text("{not json")
+    assert np.isnan(read_epoch_times(ckdir, sha, 1)).all()
 
 
 def test_set_aside_keeps_the_newest_runs(tmp_path: Path) -> None:
@@ -421,7 +447,8 @@ def test_mlflow_holds_the_run(reference: tuple[TrainPaths, dict[str, Any], str])
     client = MlflowClient(tracking_uri=uri)
     exp = client.get_experiment_by_name(f"train_{SCENE}")
     assert exp is not None
-    runs = client.search_runs([exp.experiment_id])
+    # the training run (eval runs of its checkpoints may share the experiment)
+    runs = client.search_runs([exp.experiment_id], "attributes.run_name = 'train'")
     assert len(runs) == 1
     run = runs[0]
     assert run.info.status == "FINISHED"
@@ -443,13 +470,80 @@ def test_mlflow_holds_the_run(reference: tuple[TrainPaths, dict[str, Any], str])
     assert len(val_images) == 3
     assert "train.tsv" in artifacts
     run_id = run.info.run_id
-    # lineage: the checkpoints name their run; the best depth model is registered from it
-    for name in ("last", "best_depth"):
-        assert load_checkpoint(paths.checkpoint_dir / f"{name}.pt")["mlflow_run_id"] == run_id
+    # lineage: the run is tagged with the content hash of each checkpoint it wrote (the
+    # checkpoints themselves name no run); the best depth model is registered from it
+    for name in ("last", "best_depth", "best_pose"):
+        path = paths.checkpoint_dir / f"{name}.pt"
+        assert run.data.tags[f"thermodepth.checkpoint_sha256.{name}"] == _sha256(path), name
+        assert "mlflow_run_id" not in load_checkpoint(path)
     version = MlflowClient(tracking_uri=uri, registry_uri=uri).get_model_version_by_alias(
         f"thermodepth-{SCENE}", "best"
     )
     assert version.run_id == run_id
+
+
+@pytest.mark.slow
+def test_eval_links_the_training_run_by_checkpoint_hash(
+    reference: tuple[TrainPaths, dict[str, Any], str],
+    data: tuple[Path, Path],
+    tiny_params: Params,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The eval stage finds the training run that wrote its checkpoint by the checkpoint's
+    sha256 (a tag of the training run) and nests its own run under it; in a store without
+    that training run it still evaluates, unlinked, and says so in one line."""
+    import shutil
+
+    from mlflow.tracking import MlflowClient
+
+    from thermodepth import tracking
+    from thermodepth.evaluation.depth import evaluate_depth
+
+    paths, _, uri = reference
+    params = dataclasses.replace(
+        tiny_params, eval=dataclasses.replace(tiny_params.eval, device="cpu", num_figure_frames=1)
+    )
+    name = params.eval.checkpoint
+    monkeypatch.setenv("THERMODEPTH_TRACKING", "on")
+    monkeypatch.setenv("MLFLOW_DISABLE_TELEMETRY", "true")
+    monkeypatch.delenv("DVC_ROOT", raising=False)
+    monkeypatch.chdir(tmp_path)
+    stores = {"same": uri, "other": f"sqlite:///{tmp_path / 'other.db'}"}
+    for store, store_uri in stores.items():
+        monkeypatch.setenv("MLFLOW_TRACKING_URI", store_uri)
+        out = tmp_path / store
+        evaluate_depth(data[0], paths.checkpoint_dir, SCENE, params, out / "d.json", out / "d.png")
+    printed = capsys.readouterr().out
+    sha = _sha256(paths.checkpoint_dir / f"{name}.pt")
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.get_experiment_by_name(f"train_{SCENE}")
+    assert exp is not None
+    (train_run,) = client.search_runs([exp.experiment_id], "attributes.run_name = 'train'")
+    (linked,) = client.search_runs([exp.experiment_id], "tags.stage = 'eval_depth'")
+    assert train_run.data.tags[tracking.checkpoint_tag(name)] == sha
+    assert linked.data.tags[tracking.TAG_TRAIN_RUN] == train_run.info.run_id
+    assert linked.data.tags[tracking.TAG_PARENT_RUN] == train_run.info.run_id
+    assert linked.data.tags[tracking.TAG_EVALUATED_SHA256] == sha
+    other = MlflowClient(tracking_uri=stores["other"])
+    other_exp = other.get_experiment_by_name(f"train_{SCENE}")
+    assert other_exp is not None
+    (alone,) = other.search_runs([other_exp.experiment_id], "tags.stage = 'eval_depth'")
+    assert tracking.TAG_TRAIN_RUN not in alone.data.tags
+    assert alone.data.tags[tracking.TAG_EVALUATED_SHA256] == sha
+    unlinked = [line for line in printed.splitlines() if "not linked" in line]
+    assert unlinked == [
+        f"eval_depth {SCENE}: no training run in {stores['other']} wrote {name}.pt "
+        f"(sha256 {sha[:12]}); eval run not linked"
+    ]
+    # the same bytes elsewhere are the same checkpoint: a copy links to the same run
+    copy = tmp_path / "copy"
+    shutil.copytree(paths.checkpoint_dir, copy)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    evaluate_depth(data[0], copy, SCENE, params, tmp_path / "c.json", tmp_path / "c.png")
+    runs = client.search_runs([exp.experiment_id], "tags.stage = 'eval_depth'")
+    assert [r.data.tags[tracking.TAG_TRAIN_RUN] for r in runs] == [train_run.info.run_id] * 2
 
 
 @pytest.mark.slow
@@ -483,22 +577,22 @@ def test_resume_after_stop_equals_uninterrupted(
     assert "resuming from" in capsys.readouterr().out
     _assert_same_run(reference[0].checkpoint_dir, paths.checkpoint_dir)
     assert result == reference[1]
-    # The same bytes apart from provenance: the MLflow run id (the reference run is tracked,
-    # this one is not) and the wall-clock epoch times differ between any two runs.
+    _assert_same_bytes(reference[0].checkpoint_dir, paths.checkpoint_dir)
+    # the stopped run's wall time of epoch 1 survives the resume (last.pt does not hold it)
+    seconds = [float(row.split("\t")[-1]) for row in paths.curves.read_text().splitlines()[1:]]
+    assert len(seconds) == 3 and all(s > 0 for s in seconds), seconds  # NaN > 0 is False
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _assert_same_bytes(a: Path, b: Path) -> None:
+    """Byte for byte, the files DVC hashes: nothing in a checkpoint depends on the run (the
+    reference run is tracked, the other not, and their wall times differ), so a resumed or
+    repeated training gives checkpoints/<scene> the same DVC hash as an uninterrupted one."""
     for name in ("last", "best_depth", "best_pose"):
-        ref = _bytes_without_provenance(reference[0].checkpoint_dir / f"{name}.pt")
-        assert _bytes_without_provenance(paths.checkpoint_dir / f"{name}.pt") == ref, name
-
-
-def _bytes_without_provenance(path: Path) -> bytes:
-    """The checkpoint re-serialized by ``save_checkpoint``'s own canonical writer with the
-    provenance entries blanked (``mlflow_run_id``, ``history.epoch_seconds``)."""
-    state = load_checkpoint(path)
-    state["mlflow_run_id"] = None
-    state["history"]["epoch_seconds"] = []
-    buf = io.BytesIO()
-    torch.save(ckpt_module._canonical(state), buf)
-    return buf.getvalue()
+        assert (a / f"{name}.pt").read_bytes() == (b / f"{name}.pt").read_bytes(), name
 
 
 @pytest.mark.slow
@@ -534,6 +628,7 @@ def test_resume_after_sigkill_equals_uninterrupted(
     assert not paths.metrics_path.exists()
     train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False)
     _assert_same_run(reference[0].checkpoint_dir, paths.checkpoint_dir)
+    _assert_same_bytes(reference[0].checkpoint_dir, paths.checkpoint_dir)
 
 
 @pytest.mark.slow

@@ -64,6 +64,15 @@ MODEL_ARTIFACT = "depth_model"
 # run's experiment, so mlflow.parentRunId nests them under it in the UI).
 TAG_TRAIN_RUN = "thermodepth.train_run_id"
 TAG_PARENT_RUN = "mlflow.parentRunId"
+# Lineage by content: a training run carries one tag per checkpoint it wrote (or continued),
+# ``thermodepth.checkpoint_sha256.<name>`` = sha256 of the file's bytes; an eval run records the
+# hash it evaluated (another key, so that a search for training runs never finds eval runs).
+TAG_CHECKPOINT_PREFIX = "thermodepth.checkpoint_sha256."
+TAG_EVALUATED_SHA256 = "thermodepth.evaluated_sha256"
+TAG_EVALUATED_NAME = "thermodepth.evaluated_checkpoint"
+_SHA256_HEX = re.compile(r"^[0-9a-f]{64}$")
+# thermodepth.checkpoint.CHECKPOINT_NAMES (not imported: checkpoint.py imports torch)
+_CHECKPOINT_NAMES = ("last", "best_depth", "best_pose")
 
 # MLflow's HTTP client retries an unreachable server with exponential backoff for about two
 # minutes by default; a stage should not hang that long for best-effort logging. setdefault:
@@ -260,10 +269,13 @@ class Run:
     the run into a no-op (``run_id`` stays the id of the run that was started, if any).
     """
 
-    def __init__(self, client: Any | None, run_id: str | None, uri: str) -> None:
+    def __init__(
+        self, client: Any | None, run_id: str | None, uri: str, experiment_id: str | None = None
+    ) -> None:
         self._client = client
         self._run_id = run_id
         self._uri = uri
+        self._experiment_id = experiment_id
         self._warned = False
 
     @property
@@ -356,6 +368,33 @@ class Run:
             self._call("log_artifact", "log_artifact", self._run_id, str(path), artifact_path)
         else:
             self.disable("log_artifact", FileNotFoundError(f"{path}: no such file"))
+
+    def find_training_run(self, checkpoint_name: str, sha256: str) -> tuple[str | None, int]:
+        """The run of this run's experiment tagged as the writer of checkpoint ``checkpoint_name``
+        with content hash ``sha256`` (:func:`checkpoint_tag`), and how many runs are.
+
+        Runs with the same params and data write the same bytes, so several may match: the
+        newest FINISHED one wins (else the newest: a killed training still wrote the file).
+        ``(None, 0)`` when none matches or tracking is off; a store failure warns once.
+        """
+        if self._client is None or self._experiment_id is None:
+            return None, 0
+        if checkpoint_name not in _CHECKPOINT_NAMES or not _SHA256_HEX.match(sha256):
+            raise ValueError(f"find_training_run: bad checkpoint {checkpoint_name!r} / {sha256!r}")
+        query = f"tags.`{checkpoint_tag(checkpoint_name)}` = '{sha256}'"
+        try:
+            with _quiet_mlflow():
+                found = self._client.search_runs(
+                    [self._experiment_id], query, order_by=["attributes.start_time DESC"]
+                )
+        except Exception as err:  # best-effort, like every tracking call
+            self.disable("search_runs", err)
+            return None, 0
+        runs = [r for r in found if r.info.run_id != self._run_id]
+        if not runs:
+            return None, 0
+        best = min(runs, key=lambda r: (r.info.status != "FINISHED", -(r.info.start_time or 0)))
+        return str(best.info.run_id), len(runs)
 
     def log_depth_model(
         self, checkpoint: str | Path, scene: str, input_example: np.ndarray
@@ -481,7 +520,7 @@ def _open(experiment: str, run_name: str, root: Path, tags: Mapping[str, Any]) -
     except Exception as err:  # ImportError, MlflowException, sqlalchemy, OSError, ...
         run.disable("start_run", err)
         return run
-    return Run(client, created.info.run_id, uri)
+    return Run(client, created.info.run_id, uri, str(exp_id))
 
 
 @contextlib.contextmanager
@@ -534,29 +573,63 @@ def scene_experiment(scene: str) -> str:
     return f"train_{scene}"
 
 
+def checkpoint_tag(name: str) -> str:
+    """The training-run tag holding the sha256 of its checkpoint ``name`` (``last``,
+    ``best_depth``, ``best_pose``): ``thermodepth.checkpoint_sha256.<name>``."""
+    if name not in _CHECKPOINT_NAMES:
+        raise ValueError(f"checkpoint name must be one of {list(_CHECKPOINT_NAMES)}, got {name!r}")
+    return TAG_CHECKPOINT_PREFIX + name
+
+
 def log_eval_run(
     scene: str,
     stage: str,
     params: Mapping[str, Any],
     metrics: Mapping[str, float],
     files: list[Path],
-    train_run_id: str | None,
+    checkpoint_name: str,
+    checkpoint_sha256: str,
+    stored_run_id: str | None = None,
     project_root: str | Path | None = None,
-) -> None:
-    """One eval stage's MLflow run (best-effort, as :func:`start_run`).
+) -> str | None:
+    """One eval stage's MLflow run (best-effort, as :func:`start_run`); returns the id of the
+    training run it is linked to (None: none found, or tracking off).
 
     Run ``<stage>_<scene>`` in :func:`scene_experiment`, tagged with the stage and the hash of its
     dvc.lock deps, logging ``params`` (nested dicts become dotted keys), ``metrics`` and
-    ``files`` as artifacts. ``train_run_id``: the training run that wrote the evaluated
-    checkpoint (stored in it; None: untracked); the eval run is tagged with it and nested under
-    it, so the UI shows which training produced which test numbers.
+    ``files`` as artifacts. Lineage: the training run is the one tagged with the evaluated
+    checkpoint's content hash (``checkpoint_sha256``, the sha256 of ``<checkpoint_name>.pt``;
+    :meth:`Run.find_training_run`); the eval run is tagged with its id and nested under it, so
+    the UI shows which training produced which test numbers. ``stored_run_id``: the run id that
+    checkpoints of older versions carry (``mlflow_run_id``), used when no run has the hash.
+    With neither, one line says so and the eval run stands alone.
     """
     root = Path(project_root).resolve() if project_root is not None else find_project_root()
-    tags = {"stage": stage, "dvc.lock": dvc_lock_hash(root, f"{stage}@{scene}")}
-    if train_run_id:
-        tags.update({TAG_TRAIN_RUN: train_run_id, TAG_PARENT_RUN: train_run_id})
+    tags = {
+        "stage": stage,
+        "dvc.lock": dvc_lock_hash(root, f"{stage}@{scene}"),
+        TAG_EVALUATED_NAME: checkpoint_name,
+        TAG_EVALUATED_SHA256: checkpoint_sha256,
+    }
     with start_run(scene_experiment(scene), f"{stage}_{scene}", root, tags=tags) as run:
+        train_run, matches = run.find_training_run(checkpoint_name, checkpoint_sha256)
+        train_run = train_run or stored_run_id
+        linked = None
+        if train_run and run.enabled:
+            run.set_tags({TAG_TRAIN_RUN: train_run, TAG_PARENT_RUN: train_run})
+            linked = train_run
+        elif run.enabled:
+            print(
+                f"{stage} {scene}: no training run in {run.tracking_uri} wrote "
+                f"{checkpoint_name}.pt (sha256 {checkpoint_sha256[:12]}); eval run not linked"
+            )
+        if matches > 1:
+            print(
+                f"{stage} {scene}: {matches} training runs wrote these bytes of "
+                f"{checkpoint_name}.pt (same params and data); linked to the newest, {train_run}"
+            )
         run.log_params(params)
         run.log_metrics(metrics)
         for path in files:
             run.log_artifact(path)
+    return linked if run.enabled else None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -9,7 +10,22 @@ import torch
 
 from thermodepth.checkpoint import checkpoint_path, load_checkpoint, load_model
 from thermodepth.config import to_dict
+from thermodepth.fileio import sha256_file
 from thermodepth.params import Params
+
+
+@dataclass(frozen=True)
+class Evaluated:
+    """Which checkpoint an eval stage evaluates, for the lineage of its MLflow run.
+
+    ``sha256``: of the file's bytes; the training run that wrote it carries it as a tag
+    (``tracking.checkpoint_tag``), which is how the eval run finds that run. ``stored_run_id``:
+    the ``mlflow_run_id`` that checkpoints of older versions carry (None in current ones: a run
+    id in the checkpoint made every retrain's bytes differ)."""
+
+    name: str
+    sha256: str
+    stored_run_id: str | None
 
 
 def method_info(params: Params) -> dict[str, Any]:
@@ -25,8 +41,8 @@ def method_info(params: Params) -> dict[str, Any]:
 
 def load_evaluated(
     checkpoint_dir: str | Path, name: str, device: torch.device
-) -> tuple[Any, Params, int, str | None]:
-    """Model, its params, its epoch and the MLflow run id of its training (None: untracked).
+) -> tuple[Any, Params, int, Evaluated]:
+    """Model, its params, its epoch and its identity (:class:`Evaluated`).
 
     Sets the intra-op thread count to the one the model was trained with (``train.threads`` of
     its params): test metrics, too, should not depend on the machine's core count.
@@ -35,7 +51,9 @@ def load_evaluated(
     model, params = load_model(path, device)
     torch.set_num_threads(params.train.threads)
     state = load_checkpoint(path)
-    return model, params, int(state["epoch"]), state.get("mlflow_run_id")
+    stored = state.get("mlflow_run_id")
+    evaluated = Evaluated(name, sha256_file(path), stored if isinstance(stored, str) else None)
+    return model, params, int(state["epoch"]), evaluated
 
 
 def run_params(params: Params, out: dict[str, Any]) -> dict[str, Any]:

@@ -157,7 +157,7 @@ def evaluate_depth(
         write_json(metrics_path, out_skip)
         return out_skip
     device = resolve_device(params.eval.device)
-    model, model_params, epoch, train_run = load_evaluated(
+    model, model_params, epoch, evaluated = load_evaluated(
         checkpoint_dir, params.eval.checkpoint, device
     )
     train_seqs = load_split(root, "train", scene)
@@ -214,5 +214,8 @@ def evaluate_depth(
             for k, v in res[name].items()
         }
     )
-    tracking.log_eval_run(scene, "eval_depth", run_params(params, out), flat, files, train_run)
+    tracking.log_eval_run(
+        scene, "eval_depth", run_params(params, out), flat, files,
+        evaluated.name, evaluated.sha256, evaluated.stored_run_id,
+    )  # fmt: skip
     return out

@@ -146,7 +146,7 @@ def evaluate_pose(
         return _skipped(scene, f"no test_{scene} sequence with GT poses", without_gt, metrics_path)
     snippet = params.eval.pose_snippet
     device = resolve_device(params.eval.device)
-    model, model_params, epoch, train_run = load_evaluated(
+    model, model_params, epoch, evaluated = load_evaluated(
         checkpoint_dir, params.eval.pose_checkpoint, device
     )
     train_seqs = load_split(root, "train", scene)
@@ -196,5 +196,8 @@ def evaluate_pose(
         if k != "label"
     }
     files = [Path(metrics_path), figure]
-    tracking.log_eval_run(scene, "eval_pose", run_params(params, out), flat, files, train_run)
+    tracking.log_eval_run(
+        scene, "eval_pose", run_params(params, out), flat, files,
+        evaluated.name, evaluated.sha256, evaluated.stored_run_id,
+    )  # fmt: skip
     return out

@@ -21,10 +21,16 @@ import yaml
 from tqdm import tqdm
 
 from thermodepth import config, tracking
-from thermodepth.checkpoint import checkpoint_path, load_state_strict, restore_rng, save_checkpoint
+from thermodepth.checkpoint import (
+    CHECKPOINT_NAMES,
+    checkpoint_path,
+    load_state_strict,
+    restore_rng,
+    save_checkpoint,
+)
 from thermodepth.data.layout import PROC_CAM, PROC_POSES, read_split, split_file
 from thermodepth.data.processed import ProcessedSequence
-from thermodepth.fileio import write_json
+from thermodepth.fileio import sha256_file, write_json
 from thermodepth.losses import compute_losses, supervised_loss
 from thermodepth.mapcache import MANIFEST, MappingCache, open_cache
 from thermodepth.models import DepthPoseNet
@@ -44,7 +50,13 @@ from thermodepth.training.figures import (
     save_validation_panel,
     write_training_curves_tsv,
 )
-from thermodepth.training.resume import code_fingerprint, decide_resume, fingerprint_files
+from thermodepth.training.resume import (
+    code_fingerprint,
+    decide_resume,
+    fingerprint_files,
+    read_epoch_times,
+    write_epoch_times,
+)
 from thermodepth.training.validation import Validator
 
 # Validation metrics kept per epoch, logged and plotted (depth: Eigen; pose: 5-frame ATE/RE,
@@ -93,7 +105,8 @@ class TrainState:
     epochs: list[dict[str, float]] = field(default_factory=list)
     step_loss: list[float] = field(default_factory=list)
     metrics: dict[str, float] = field(default_factory=dict)
-    # wall seconds per epoch (curves TSV only: machine-dependent, so never in the metrics)
+    # wall seconds per epoch (curves TSV only: machine-dependent, so never in the metrics, and
+    # not in last.pt either, whose bytes must not depend on the run: resume.epoch_times_path)
     epoch_seconds: list[float] = field(default_factory=list)
 
 
@@ -258,9 +271,6 @@ def _restore(
         epochs=[dict(e) for e in history.get("epochs", [])],
         step_loss=[float(x) for x in history.get("step_loss", torch.zeros(0)).tolist()],
         metrics=dict(state.get("metrics", {})),
-        # a last.pt written before epoch times were kept: unknown (NaN) for its epochs
-        epoch_seconds=[float(x) for x in history.get("epoch_seconds", [])]
-        + [math.nan] * (int(state["epoch"]) - len(history.get("epoch_seconds", []))),
     )
 
 
@@ -272,14 +282,17 @@ def _save_all(
     st: TrainState,
     improved: dict[str, bool],
     fingerprints: dict[str, str | None],
-) -> None:
-    """best_* first, last.pt last: a kill in between re-runs the epoch and rewrites the same."""
+) -> list[str]:
+    """best_* first, last.pt last: a kill in between re-runs the epoch and rewrites the same.
+
+    Only what the params and the data determine goes in (no run id, no wall times), so that
+    a resumed or repeated run writes the same bytes. Returns the names written, ``last`` last.
+    """
     extra = {
         **fingerprints,
         "history": {
             "epochs": st.epochs,
             "step_loss": torch.tensor(st.step_loss, dtype=torch.float64),
-            "epoch_seconds": list(st.epoch_seconds),
         },
     }
     common: dict[str, Any] = {
@@ -291,10 +304,26 @@ def _save_all(
         "best": st.best,
         "extra": extra,
     }
+    written = []
     for name, key in (("best_depth", "abs_rel"), ("best_pose", "pose_score")):
         if improved[key]:
             save_checkpoint(checkpoint_path(paths.checkpoint_dir, name), optimizer=None, **common)
+            written.append(name)
     save_checkpoint(checkpoint_path(paths.checkpoint_dir, "last"), optimizer=optimizer, **common)
+    return [*written, "last"]
+
+
+def _record_checkpoints(
+    paths: TrainPaths, names: list[str], st: TrainState, run: tracking.Run, hashes: dict[str, str]
+) -> None:
+    """Provenance of the checkpoints just written, kept outside their bytes: the epoch wall
+    times beside the folder (keyed by ``last.pt``'s sha256, for a resume) and, when tracking,
+    the sha256 of every checkpoint as tags of this run (the eval stages find the run by it)."""
+    for name in names:
+        if name == "last" or run.enabled:
+            hashes[name] = sha256_file(checkpoint_path(paths.checkpoint_dir, name))
+    write_epoch_times(paths.checkpoint_dir, hashes["last"], st.epoch_seconds)
+    run.set_tags({tracking.checkpoint_tag(name): digest for name, digest in hashes.items()})
 
 
 def _open_inputs(
@@ -384,7 +413,6 @@ def _train(
     resume_message, resume_state = "", None
     if main:
         data_hash = data_fingerprint(paths, scene, train_seqs + val_seqs)
-        # the run id joins them once the MLflow run is open (None with tracking off)
         fingerprints = {"data_fingerprint": data_hash, "code_fingerprint": code_fingerprint()}
         decision = decide_resume(paths.checkpoint_dir, params, scene, data_hash)
         print(f"train {scene}: {decision.message}")
@@ -397,7 +425,15 @@ def _train(
     model, optimizer = _make_model(params, device)
     st = TrainState()
     if resume_state is not None:
-        st = _restore(resume_state, model, optimizer, checkpoint_path(paths.checkpoint_dir, "last"))
+        last = checkpoint_path(paths.checkpoint_dir, "last")
+        st = _restore(resume_state, model, optimizer, last)
+        if main:
+            # the wall times of the epochs behind this last.pt (NaN where unknown); a last.pt
+            # of an older version carries them itself (history.epoch_seconds)
+            stored = resume_state.get("history", {}).get("epoch_seconds")
+            st.epoch_seconds = read_epoch_times(
+                paths.checkpoint_dir, sha256_file(last), st.epoch, stored
+            )
     parallel = _data_parallel(model, params, ranks, device)
 
     dataset = GroupDataset(
@@ -449,9 +485,17 @@ def _train(
         project_root=root,
         tags=tags,
     ) as run:
-        # lineage: every checkpoint names the run that wrote it; eval runs link to it
-        fingerprints["mlflow_run_id"] = run.run_id
         run.log_params(config.to_dict(params))
+        # lineage: this run is tagged with the sha256 of every checkpoint in the folder it
+        # continues (resumed: those of the earlier run) and of every one it writes; the eval
+        # stages find it by the hash of the checkpoint they load (tracking.log_eval_run)
+        checkpoint_hashes: dict[str, str] = {}
+        if run.enabled and resume_state is not None:
+            for name in CHECKPOINT_NAMES:
+                path = checkpoint_path(paths.checkpoint_dir, name)
+                if path.is_file():
+                    checkpoint_hashes[name] = sha256_file(path)
+            run.set_tags({tracking.checkpoint_tag(n): h for n, h in checkpoint_hashes.items()})
         run.log_metrics({f"baseline_{k}": float(v) for k, v in baseline.items()}, step=0)
         epoch_bar = tqdm(
             range(st.epoch, tp.epochs),
@@ -488,7 +532,8 @@ def _train(
             record = _epoch_record(st.epoch, means, val, baselines)
             st.epochs.append(record)
             st.epoch_seconds.append(time.monotonic() - epoch_started)
-            _save_all(paths, model, optimizer, params, st, improved, fingerprints)
+            written = _save_all(paths, model, optimizer, params, st, improved, fingerprints)
+            _record_checkpoints(paths, written, st, run, checkpoint_hashes)
             run.log_metrics({f"val/{k}": float(val[k]) for k in _VAL_KEYS}, step=st.epoch)
             run.log_metrics({f"val/{k}": v for k, v in baselines.items()}, step=st.epoch)
             _log_val_images(run, validator, model, scene, st.epoch)

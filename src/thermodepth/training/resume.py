@@ -14,11 +14,19 @@ epoch and holds the weights, the optimizer state and the counters; every random 
 (sample order, augmentation) comes from generators seeded by ``(seed, epoch, ...)`` rather than
 from a global stream, so epoch ``e`` sees the same batches whether or not the process restarted
 before it.
+
+What ``last.pt`` does *not* hold is provenance that differs between two runs of the same params
+and data: the MLflow run id (lineage goes the other way: the training run is tagged with the
+sha256 of every checkpoint it wrote, :mod:`thermodepth.tracking`) and the wall time of each
+epoch (:func:`epoch_times_path`, a file beside the checkpoint folder). So a resumed run writes
+checkpoints byte-identical to an uninterrupted one, and DVC records the same hash for both.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
+import math
 import re
 import shutil
 import time
@@ -30,6 +38,7 @@ from typing import Any
 import thermodepth
 from thermodepth import config
 from thermodepth.checkpoint import CheckpointError, checkpoint_path, load_checkpoint
+from thermodepth.fileio import write_json
 from thermodepth.params import Params
 
 # Keys that cannot change the trained weights or the checkpoint choice: DataLoader workers
@@ -124,6 +133,48 @@ def set_aside(checkpoint_dir: Path, keep: int | None = None) -> Path | None:
 def previous_dir(checkpoint_dir: Path) -> Path:
     """``<checkpoint_dir>.previous``: where :func:`set_aside` keeps older runs."""
     return checkpoint_dir.with_name(f"{checkpoint_dir.name}.previous")
+
+
+def epoch_times_path(checkpoint_dir: Path) -> Path:
+    """``<checkpoint_dir>.epoch_seconds.json``: the wall seconds of the epochs behind ``last.pt``.
+
+    Beside the folder, not in it: the folder is a DVC output whose hash must depend on the
+    params and the data only, and a wall time differs on every run. Written after every
+    ``last.pt`` (:func:`write_epoch_times`), read on resume (:func:`read_epoch_times`), shown
+    in the curves TSV (``seconds``) and ``metrics/timing.json``.
+    """
+    return checkpoint_dir.with_name(f"{checkpoint_dir.name}.epoch_seconds.json")
+
+
+def write_epoch_times(checkpoint_dir: Path, last_sha256: str, seconds: list[float]) -> None:
+    """Record ``seconds`` (one per completed epoch) as belonging to the ``last.pt`` whose bytes
+    hash to ``last_sha256`` (atomically: a kill leaves the previous record or this one)."""
+    write_json(
+        epoch_times_path(checkpoint_dir),
+        {"last_sha256": last_sha256, "epoch_seconds": [float(s) for s in seconds]},
+    )
+
+
+def read_epoch_times(
+    checkpoint_dir: Path, last_sha256: str, epochs: int, stored: list[float] | None = None
+) -> list[float]:
+    """The wall seconds of the ``epochs`` epochs of the ``last.pt`` hashing to ``last_sha256``.
+
+    From :func:`epoch_times_path` when it was written for that very file; else ``stored`` (the
+    ``history.epoch_seconds`` that checkpoints written before this file existed carry); else
+    NaN (unknown: e.g. a kill between ``last.pt`` and this file, or the file removed).
+    """
+    seconds: list[float] = []
+    try:
+        record = json.loads(epoch_times_path(checkpoint_dir).read_text())
+        if isinstance(record, dict) and record.get("last_sha256") == last_sha256:
+            seconds = [float(s) for s in record["epoch_seconds"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        seconds = []
+    if not seconds and stored:
+        seconds = [float(s) for s in stored]
+    seconds = seconds[:epochs]
+    return seconds + [math.nan] * (epochs - len(seconds))
 
 
 _STAMP = re.compile(r"^(\d{8}T\d{6}Z)(?:-(\d+))?$")
