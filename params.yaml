@@ -59,11 +59,13 @@ model:                      # depth and pose networks (docs/upstream.md: pose ne
   pose_inputs: time_ordered # both_orders = pose(tgt, ref) and pose(ref, tgt) as two predictions (upstream, SC-SfMLearner) |
                             #   time_ordered = one prediction per pair, earlier frame first, the other direction its exact inverse
                             #   (as the pose evaluation calls it, frame i then i+1; docs/training.md: time order)
-  pose_prior: none          # none = the pose vector is the network's output (paper, upstream) | rotation_alignment = the network's
-                            #   pose composed after a rotation estimated by direct image alignment of the pair (pure-rotation homography,
-                            #   coarse-to-fine Gauss-Newton; no learning, no gradient): the network predicts the translation and a
-                            #   residual rotation | rotation_from_alignment = the rotation is the estimate's alone, the network predicts
-                            #   the translation (thermodepth.rotation_alignment; Bian et al. 2020's weak rectification; docs/training.md)
+  pose_prior: rotation_from_alignment  # none = the pose vector is the network's output (paper, upstream) | rotation_alignment = the
+                            #   network's pose composed after a rotation estimated by direct image alignment of the pair (pure-rotation
+                            #   homography, coarse-to-fine Gauss-Newton; no learning, no gradient): the network predicts the translation
+                            #   and a residual rotation | rotation_from_alignment = the rotation is the estimate's alone, the network
+                            #   predicts the translation (default since session 6: val RE 8x below the static camera's indoors, where the
+                            #   pose network alone learned no rotation; thermodepth.rotation_alignment, Bian et al. 2020's weak
+                            #   rectification; docs/training.md "Rotation by image alignment")
   encoder_bn_updates: upstream  # once = each frame updates the shared encoder's batch-norm running stats once per step (3x) |
                             #   upstream = 11x per step in upstream's order (3 depth + 8 pose passes; replayed without gradient).
                             #   Training outputs and gradients are identical; only eval-mode networks differ. No effect with separate_encoder

@@ -6,9 +6,10 @@ training pair moves the 64×80 image by ~10 px, the translation's parallax by ~2
 network trained from scratch in a short budget does not learn it (docs/training.md, issue 11).
 This module estimates ``ref_R_tgt`` of a frame pair without learning: a coarse-to-fine
 Gauss-Newton (Lucas-Kanade) fit of the rotation homography that makes the reference image look
-like the target, with Huber weights, on per-frame standardized images. ``model.pose_prior:
-rotation_alignment`` composes it with the pose network's output (the network predicts what the
-rotation-only warp leaves: the translation and a residual rotation); Bian et al., "Unsupervised
+like the target, with Huber weights, on per-frame standardized images, started from the global
+shift of a phase correlation. ``model.pose_prior: rotation_from_alignment`` (the default) takes
+the pose's rotation from it and the translation from the pose network; ``rotation_alignment``
+composes the network's whole pose after it (a residual rotation); Bian et al., "Unsupervised
 depth learning in challenging indoor video: weak rectification to rescue" (2020), remove the
 rotation of indoor pairs by a classical estimate for the same reason.
 
@@ -60,7 +61,8 @@ def standardize(img: Tensor) -> Tensor:
     """
     check_shape("img", img, (None, 1, None, None))
     flat = img.flatten(1)
-    q = torch.quantile(flat, torch.tensor([0.25, 0.5, 0.75], dtype=img.dtype), dim=1)
+    levels = torch.tensor([0.25, 0.5, 0.75], dtype=img.dtype, device=img.device)
+    q = torch.quantile(flat, levels, dim=1)
     spread = (q[2] - q[0]).clamp_min(1e-6 * (flat.abs().amax(dim=1) + 1e-12))
     out = torch.asinh((flat - q[1, :, None]) / spread[:, None])
     return out.view_as(img)
