@@ -395,8 +395,9 @@ def test_sync_batch_norm_keeps_keys_and_replay() -> None:
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in synced.modules())
     assert synced.state_dict().keys() == plain.state_dict().keys()
     frames = torch.rand(3, 2, 1, 40, 48)
-    out_plain = plain.predict_group(frames[1], [frames[0], frames[2]])
-    out_synced = synced.predict_group(frames[1], [frames[0], frames[2]])
+    K = torch.tensor([[40.0, 0.0, 23.5], [0.0, 40.0, 19.5], [0.0, 0.0, 1.0]]).expand(2, 3, 3)
+    out_plain = plain.predict_group(frames[1], [frames[0], frames[2]], K)
+    out_synced = synced.predict_group(frames[1], [frames[0], frames[2]], K)
     torch.testing.assert_close(out_synced.tgt_disps[0], out_plain.tgt_disps[0], rtol=0, atol=0)
     for key, value in plain.state_dict().items():
         assert torch.equal(synced.state_dict()[key], value), key

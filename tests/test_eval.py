@@ -485,7 +485,8 @@ def test_consecutive_relative_poses_uses_pose_tgt_ref_order(checkpoints: Path) -
 
     model, params = load_model(checkpoints / "best_pose.pt", torch.device("cpu"))
     raws = np.random.default_rng(2).integers(7000, 9000, size=(4, H, W), dtype=np.uint16)
-    rel = predict.consecutive_relative_poses(model, raws, params, batch_size=2)
+    K = np.array([[60.0, 0.0, (W - 1) / 2], [0.0, 60.0, (H - 1) / 2], [0.0, 0.0, 1.0]])
+    rel = predict.consecutive_relative_poses(model, raws, params, batch_size=2, K=K)
     assert rel.shape == (3, 4, 4)
     x = torch.from_numpy(
         predict.prepare_inputs(
@@ -498,7 +499,10 @@ def test_consecutive_relative_poses_uses_pose_tgt_ref_order(checkpoints: Path) -
         )
     )
     with torch.no_grad():
-        expected = pose_vec2mat(model.pose(x[1:2], x[2:3]))[0].double().numpy()  # tgt 1, ref 2
+        K_t = torch.from_numpy(K).float()[None]
+        expected = (
+            pose_vec2mat(model.pose(x[1:2], x[2:3], K=K_t))[0].double().numpy()
+        )  # tgt 1, ref 2
     np.testing.assert_allclose(rel[1], expected, rtol=1e-4, atol=1e-6)
 
 

@@ -395,7 +395,10 @@ def _params(**model: Any) -> Params:
     base = load_params(ROOT / "params.yaml")
     return dataclasses.replace(
         base,
-        model=dataclasses.replace(base.model, pretrained_weights=None, **model),
+        # pose_prior none: these tests check the network's own pose (prior: test_rotation_alignment)
+        model=dataclasses.replace(
+            base.model, pretrained_weights=None, **{"pose_prior": "none", **model}
+        ),
         train=dataclasses.replace(base.train, height=64, width=80),
     )
 
