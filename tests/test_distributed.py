@@ -47,6 +47,14 @@ WORLD = 2
 # O(lr) = 1e-4 per step, far outside these.
 SHARD_LOSS_RTOL = 1e-5
 SHARD_WEIGHT_ATOL = 2e-5
+# Batch-norm running statistics (values up to ~3) after the upstream replay's 11 blends per step:
+# float32 rounding differs with the CPU's vector paths; measured here up to 7.6e-5 of the
+# tensor's largest value (running_var 2.7, |diff| 2.1e-4; another machine passed 2e-5 absolute).
+SHARD_BUFFER_RTOL = 2e-4
+# Share of a tensor's elements allowed beyond those tolerances, each still within a hard bound
+# (measured here: ≤ 0.03 % of a weight, ≤ 2.2 % of a late running_var; the rest agree). Without
+# the gradient all-reduce, rank 0 follows its own half and the bulk of every weight moves apart.
+SHARD_OUTLIER_FRACTION = {"weight": 1e-3, "buffer": 0.05}
 # 2 processes with local batch norm vs one process, same global batch of 4 (measured on this
 # tiny case: step losses within 4.4 %, weights within 8e-4 after 4 steps at lr 1e-4, i.e. of
 # the order of the steps themselves; docs/training.md).
@@ -293,10 +301,25 @@ def test_two_processes_equal_the_shard_computation(
         state["history"]["step_loss"].numpy(), losses, rtol=SHARD_LOSS_RTOL, atol=0
     )
     assert state["model"].keys() == weights.keys()
+    tp = _params(WORLD).train
+    # Adam moves a parameter by at most ~lr per step, whatever the gradient: where a gradient
+    # component is ~0 its sign follows the rounding of the all-reduce, so a few elements may
+    # differ by up to that bound while the bulk agrees to SHARD_WEIGHT_ATOL.
+    adam_bound = 2.0 * tp.lr * tp.epochs * tp.epoch_size
     for key, value in weights.items():
-        torch.testing.assert_close(
-            state["model"][key], value, rtol=0, atol=SHARD_WEIGHT_ATOL, msg=key
-        )
+        ours = state["model"][key]
+        if not ours.dtype.is_floating_point:
+            torch.testing.assert_close(ours, value, rtol=0, atol=0, msg=key)
+            continue
+        diff = (ours.double() - value.double()).abs()
+        if ".running_" in key:  # relative to the tensor's largest value (some means are ~0)
+            tol = max(SHARD_WEIGHT_ATOL, SHARD_BUFFER_RTOL * value.double().abs().max().item())
+            bound, kind = 10 * tol, "buffer"
+        else:
+            tol, bound, kind = SHARD_WEIGHT_ATOL, adam_bound, "weight"
+        outliers = (diff > tol).double().mean().item()
+        assert outliers <= SHARD_OUTLIER_FRACTION[kind], (key, outliers, diff.max().item())
+        assert diff.max().item() <= bound, (key, diff.max().item(), bound)
 
 
 @pytest.mark.slow
