@@ -11,12 +11,11 @@ import torch
 import torch.nn.functional as F
 
 from test_models import model_params
-from thermodepth.geometry import euler2mat, inverse_warp, mat2euler, mat2pose_vec, pose_vec2mat
+from thermodepth.geometry import inverse_warp, mat2euler, mat2pose_vec, pose_vec2mat
 from thermodepth.models import DepthPoseNet
 from thermodepth.rotation_alignment import (
     estimate_rotation,
     phase_correlation_shift,
-    rotate_image,
     standardize,
 )
 
@@ -87,15 +86,6 @@ def test_phase_correlation_finds_an_integer_shift() -> None:
     assert shift.tolist() == [[-7.0, 3.0]] or shift.tolist() == [[7.0, -3.0]]
     # The convention: tgt(p) = ref(p + d). With torch.roll by +s, tgt(p) = ref(p − s).
     assert shift.tolist() == [[-7.0, 3.0]]
-
-
-def test_rotate_image_agrees_with_the_depth_warp() -> None:
-    angles = torch.tensor([[0.02, -0.05, 0.01]])
-    ref = _texture(1, seed=4)
-    K = _K(1)
-    ours = rotate_image(ref, euler2mat(angles), K)
-    theirs = _rotated_view(ref, angles, K)
-    assert torch.allclose(ours[..., 2:-2, 10:-10], theirs[..., 2:-2, 10:-10], atol=1e-4)
 
 
 def test_bad_shapes_are_refused() -> None:

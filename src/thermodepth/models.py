@@ -534,7 +534,7 @@ class DepthPoseNet(nn.Module):
             ref_imgs: references, each ``[B, 1, H, W]``, in time order with the target in the
                 middle (the dataset's group order): the first ``len(ref_imgs) // 2`` precede
                 the target in time, the others follow it.
-            K: ``[B, 3, 3]`` intrinsics (needed by ``model.pose_prior: rotation_alignment``).
+            K: ``[B, 3, 3]`` intrinsics (needed by any ``model.pose_prior`` but ``none``).
         """
         replay = self.training and self.shares_encoder and self.encoder_bn_updates == "upstream"
         with record_bn_batch_stats(self.encoder) if replay else nullcontext() as stats:

@@ -157,7 +157,7 @@ def consecutive_relative_poses(
     Args:
         raws: ``[N, H, W]`` uint16 raw counts of a sequence in time order, ``N >= 2``.
         K: float ``[3, 3]`` intrinsics at the raws' ``H × W`` (scaled here to the model's
-            resolution); required by ``model.pose_prior: rotation_alignment``.
+            resolution); required by any ``model.pose_prior`` but ``none``.
 
     Returns:
         float64 ``[N − 1, 4, 4]``.

@@ -20,14 +20,15 @@ Pixel centres and ``K`` follow :mod:`thermodepth.camera`; sampling is ``grid_sam
 
 Example:
     >>> import torch
-    >>> from thermodepth.geometry import euler2mat
+    >>> from thermodepth.geometry import euler2mat, inverse_warp, pose_vec2mat
     >>> K = torch.tensor([[[60.0, 0, 39.5], [0, 60.0, 31.5], [0, 0, 1]]])
     >>> y, x = torch.meshgrid(torch.arange(64.0), torch.arange(80.0), indexing="ij")
     >>> ref = (torch.sin(x / 5) + torch.cos(y / 4) + torch.sin((x + y) / 9))[None, None]
-    >>> R = euler2mat(torch.tensor([[0.02, -0.08, 0.01]]))
-    >>> tgt = rotate_image(ref, R, K)
+    >>> angles = torch.tensor([[0.02, -0.08, 0.01]])
+    >>> rotation_only = pose_vec2mat(torch.cat([torch.zeros(1, 3), angles], dim=1))
+    >>> tgt, _ = inverse_warp(ref, torch.ones(1, 1, 64, 80), rotation_only, K, "border")
     >>> est = estimate_rotation(tgt, ref, K)
-    >>> bool((est - R).abs().max() < 2e-3)
+    >>> bool((est - euler2mat(angles)).abs().max() < 2e-3)
     True
 """
 
@@ -37,6 +38,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from thermodepth.camera import pixel_grid, pixels_to_grid
 from thermodepth.shapes import check_shape
 
 # Pyramid levels (each halves the resolution) and Gauss-Newton steps per level. Three levels
@@ -79,20 +81,14 @@ def _scaled_K(K: Tensor, factor: float) -> Tensor:
 
 
 def _rays(K: Tensor, height: int, width: int) -> Tensor:
-    """``[B, 3, H·W]`` rays ``K⁻¹ (u, v, 1)ᵀ`` of every pixel centre."""
-    v, u = torch.meshgrid(
-        torch.arange(height, dtype=K.dtype, device=K.device),
-        torch.arange(width, dtype=K.dtype, device=K.device),
-        indexing="ij",
-    )
-    pix = torch.stack([u.flatten(), v.flatten(), torch.ones_like(u.flatten())])  # [3, N]
+    """``[B, 3, H·W]`` rays ``K⁻¹ (u, v, 1)ᵀ`` of every pixel centre (camera.pixel_grid)."""
+    pix = pixel_grid(height, width, K.device, K.dtype).homogeneous.reshape(3, -1)
     return torch.linalg.inv(K) @ pix
 
 
 def _sample(img: Tensor, u: Tensor, v: Tensor) -> Tensor:
     """Bilinear samples ``[B, C, N]`` of ``img [B, C, H, W]`` at pixel coordinates ``[B, N]``."""
-    h, w = img.shape[-2:]
-    grid = torch.stack([2 * u / (w - 1) - 1, 2 * v / (h - 1) - 1], dim=-1)[:, None]
+    grid = pixels_to_grid(torch.stack([u, v], dim=-1)[:, None], *img.shape[-2:])
     return F.grid_sample(img, grid, mode="bilinear", padding_mode="border", align_corners=True)[
         :, :, 0
     ]
@@ -116,23 +112,6 @@ def _exp_so3(x: Tensor) -> Tensor:
     k = _skew(x)
     eye = torch.eye(3, dtype=x.dtype, device=x.device)
     return eye + a * k + b * (k @ k)
-
-
-def rotate_image(ref: Tensor, ref_R_tgt: Tensor, K: Tensor) -> Tensor:
-    """The tgt view of a pure rotation: ``out(p) = ref(K R K⁻¹ p)`` (border padding).
-
-    Args:
-        ref: ``[B, C, H, W]``.
-        ref_R_tgt: ``[B, 3, 3]``.
-        K: ``[B, 3, 3]`` intrinsics of both views.
-    """
-    check_shape("ref", ref, (None, None, None, None))
-    b, _, h, w = ref.shape
-    check_shape("ref_R_tgt", ref_R_tgt, (b, 3, 3))
-    check_shape("K", K, (b, 3, 3))
-    x = K @ ref_R_tgt @ _rays(K, h, w)  # [B, 3, N]
-    z = x[:, 2].clamp_min(1e-6)
-    return _sample(ref, x[:, 0] / z, x[:, 1] / z).view(ref.shape)
 
 
 def phase_correlation_shift(tgt: Tensor, ref: Tensor) -> Tensor:
