@@ -36,6 +36,7 @@ stages:
       - synth.num_val_sequences
       - synth.netd
       - synth.blur_sigma
+      - synth.sensor
       - synth.depth_range
     outs:
       - data/raw/synthetic
@@ -318,6 +319,7 @@ stages:
       - synth.num_val_sequences
       - synth.netd
       - synth.blur_sigma
+      - synth.sensor
       - synth.depth_range
     plots:
       - docs/figures/synth_overview.png:
@@ -361,6 +363,7 @@ stages:
       - synth.num_val_sequences
       - synth.netd
       - synth.blur_sigma
+      - synth.sensor
       - synth.depth_range
       - mapping.n_bins
       - mapping.clip_limit

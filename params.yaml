@@ -16,6 +16,9 @@ synth:                      # synthetic raw-thermal ViViD-layout source (stages:
   num_val_sequences: 2      # extra validation-only sequences per scene type (indoor_val1, ...)
   netd: 0.05                # temporal noise, kelvin (NETD ~50 mK); fixed-pattern noise scales with it
   blur_sigma: 0.7           # optics PSF, Gaussian standard deviation in pixels (0: none)
+  sensor: flir14            # camera response (docs/synth.md "Sensor responses"): flir14 = FLIR-style Planck response, 14-bit counts,
+                            # ~4100 at 20 C, ~70 counts/K (ViViD-like; every result so far) | lepton14 = Lepton-3-like 14-bit counts,
+                            # other gain/offset (~3100 at 20 C, ~28 counts/K) | tlinear16 = radiometric TLinear, 16-bit, 0.01 K per level
   depth_range:              # GT depth sensor range (m); farther surfaces get depth 0 (no measurement)
     indoor: 20.0
     outdoor: 100.0
@@ -46,8 +49,13 @@ mapping:                    # group-wise thermal mapping cache (stage: map; all 
 model:                      # depth and pose networks (docs/upstream.md: pose network switches)
   encoder: resnet18         # resnet18 (paper) | resnet50
   pretrained_weights: null  # optional local torchvision-format ImageNet state dict (.pth); never downloaded
-  input_normalization: fixed  # network input from raw counts: fixed = (raw / 2^14 - input_mean) / input_std (paper, official code) | robust = per frame asinh((raw - median) / IQR) (camera independent; docs/training.md)
-  input_mean: 0.45          # fixed: network input = (raw / 2^14 - input_mean) / input_std
+  input_units: counts14     # what the training data's raw uint16 values are: counts14 = 14-bit raw counts (ViViD's FLIR, Lepton 3 raw;
+                            #   default) | counts16 = 16-bit raw counts | centikelvin = radiometric TLinear, 0.01 K per level (Lepton 3.5,
+                            #   Boson). The fixed normalization's full scale (2^14 | 2^16 | 2^16); stored in the checkpoint, `infer` checks
+                            #   input against it (docs/inference.md "Sensor value conventions")
+  input_normalization: fixed  # network input from raw values: fixed = (raw / full scale - input_mean) / input_std, full scale 2^14 for
+                            #   counts14 (paper, official code) | robust = per frame asinh((raw - median) / IQR) (camera independent; docs/training.md)
+  input_mean: 0.45          # fixed: network input = (raw / full scale - input_mean) / input_std
   input_std: 0.225         # (one mean/std for the single thermal channel)
   # pose_net (paper Sec. V-A: shared encoder + Monodepth2 pose decoder, either of the first two fits):
   #   squeeze_each = shared encoder, each frame's deepest map squeezed 512->256, then concatenated (Monodepth2's own "shared"; 1.90M params) |

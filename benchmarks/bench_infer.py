@@ -112,7 +112,9 @@ def eager_runner(
     )
 
     def run(raw: np.ndarray) -> np.ndarray:
-        x = torch.from_numpy(raw_to_input(raw, m.input_mean, m.input_std, m.input_normalization))
+        x = torch.from_numpy(
+            raw_to_input(raw, m.input_mean, m.input_std, m.input_normalization, m.input_units)
+        )
         x = x[:, None]
         if channels_last:
             x = x.contiguous(memory_format=torch.channels_last)

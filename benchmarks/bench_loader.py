@@ -139,7 +139,7 @@ def main() -> None:
         ) -> GroupDataset:
             return GroupDataset(
                 seqs, cache, aug, params.model.input_mean, params.model.input_std,
-                params.model.input_normalization,
+                params.model.input_normalization, params.model.input_units,
                 seed=0, loss_image_order=order, mapper=mapper,  # type: ignore[arg-type]
             )  # fmt: skip
 

@@ -27,3 +27,4 @@ model:
   pose_scale: 0.01
   pose_inputs: both_orders        # pose(tgt, ref) and pose(ref, tgt) predicted separately (compute_pose_with_inv)
   input_normalization: fixed      # (raw / 2^14 - 0.45) / 0.225 (ArrayToTensor(max_value=2**14) + Normalize)
+  input_units: counts14           # ViViD's 14-bit counts (max_value=2**14 above)

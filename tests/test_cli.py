@@ -69,6 +69,7 @@ def _check_outputs(
             params.model.input_mean,
             params.model.input_std,
             params.model.input_normalization,
+            params.model.input_units,
         )
         with torch.no_grad():
             disparity = model(torch.from_numpy(x)[None, None])[0][0, 0].numpy()
@@ -260,4 +261,4 @@ def test_console_script_help_and_exit_code(checkpoint: Path, tmp_path: Path) -> 
         text=True,
     )
     assert proc.returncode == 1
-    assert proc.stderr.strip() == f"error: {empty}: no .png frames in this folder"
+    assert proc.stderr.strip() == f"error: {empty}: no .png frames in this folder (nor .tif/.tiff)"

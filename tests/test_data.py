@@ -128,7 +128,7 @@ def test_robust_input_normalization_is_per_frame_and_gain_invariant() -> None:
     med = np.median(frame.astype(np.float64))
     q75, q25 = np.percentile(frame.astype(np.float64), [75, 25])
     want = np.arcsinh((frame - med) / (q75 - q25))
-    got = raw_to_input(frame, 0.45, 0.225, "robust")
+    got = raw_to_input(frame, 0.45, 0.225, "robust", "counts14")
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
     assert got.dtype == np.float32
     # The ambient texture spans about +-1 and the lamp is compressed, not clipped.
@@ -136,13 +136,15 @@ def test_robust_input_normalization_is_per_frame_and_gain_invariant() -> None:
     assert 4.0 < got[0, 0] < 7.0
     # Gain and offset of the sensor response cancel (what makes it camera independent).
     other = (frame.astype(np.int64) * 2 + 1234).astype(np.uint16)
-    np.testing.assert_allclose(raw_to_input(other, 0.45, 0.225, "robust"), got, atol=1e-5)
+    np.testing.assert_allclose(
+        raw_to_input(other, 0.45, 0.225, "robust", "counts14"), got, atol=1e-5
+    )
     # A stack is normalized frame by frame: frame 1 is unaffected by frame 0's offset.
     stack = np.stack([frame, frame + np.uint16(3000)])
-    out = raw_to_input(stack, 0.45, 0.225, "robust")
+    out = raw_to_input(stack, 0.45, 0.225, "robust", "counts14")
     np.testing.assert_allclose(out[0], out[1], atol=1e-6)
     # fixed is the paper's affine map, shared by all frames.
-    fixed = raw_to_input(stack, 0.45, 0.225, "fixed")
+    fixed = raw_to_input(stack, 0.45, 0.225, "fixed", "counts14")
     np.testing.assert_allclose(fixed[1] - fixed[0], 3000 / 2**14 / 0.225, rtol=1e-4)
     with pytest.raises(ValueError, match="unknown input normalization"):
-        raw_to_input(frame, 0.45, 0.225, "minmax")  # type: ignore[arg-type]
+        raw_to_input(frame, 0.45, 0.225, "minmax", "counts14")  # type: ignore[arg-type]

@@ -254,6 +254,7 @@ def _shard_reference(
         params.model.input_mean,
         params.model.input_std,
         params.model.input_normalization,
+        params.model.input_units,
         seed=tp.seed,
         loss_image_order=tp.loss_image_order,
         mapper=ds.GroupMapping.from_params(params.mapping, SCENE),

@@ -470,12 +470,13 @@ def test_predict_depth_resizes_and_matches_direct_forward(checkpoints: Path) -> 
         params.model.input_mean,
         params.model.input_std,
         params.model.input_normalization,
+        params.model.input_units,
     )
     with torch.no_grad():
         direct = 1.0 / model(torch.from_numpy(x)[None, None])[0][0, 0].numpy()
     np.testing.assert_allclose(depth[1], direct, rtol=1e-5)
     with pytest.raises(ValueError, match="uint16"):
-        predict.prepare_inputs(raws.astype(np.uint8), H, W, 0.45, 0.225, "fixed")
+        predict.prepare_inputs(raws.astype(np.uint8), H, W, 0.45, 0.225, "fixed", "counts14")
 
 
 def test_consecutive_relative_poses_uses_pose_tgt_ref_order(checkpoints: Path) -> None:
@@ -494,6 +495,7 @@ def test_consecutive_relative_poses_uses_pose_tgt_ref_order(checkpoints: Path) -
             params.model.input_mean,
             params.model.input_std,
             params.model.input_normalization,
+            params.model.input_units,
         )
     )
     with torch.no_grad():

@@ -23,12 +23,14 @@ from thermodepth import config
 from thermodepth.checkpoint import load_model
 from thermodepth.cli import main
 from thermodepth.data.preprocess import raw_to_input
+from thermodepth.data.units import InputRange
 from thermodepth.engines import OnnxEngine, TorchEngine
 from thermodepth.export import (
     META_PARAMS,
     ONNX_OPSET,
     export_onnx,
     normalize_raw,
+    onnx_input_range,
     onnx_params,
     read_metadata,
 )
@@ -40,11 +42,18 @@ ROOT = Path(__file__).resolve().parents[1]
 H, W = 64, 80  # model resolution of the test checkpoints (the default training resolution)
 
 
-def _params(normalization: str = "fixed", h: int = H, w: int = W) -> Params:
+def _params(
+    normalization: str = "fixed", h: int = H, w: int = W, units: str = "counts14"
+) -> Params:
     p = model_params(h, w)
     return dataclasses.replace(
-        p, model=dataclasses.replace(p.model, input_normalization=normalization)
+        p,
+        model=dataclasses.replace(p.model, input_normalization=normalization, input_units=units),
     )
+
+
+# a training input range as the train stage stores it (thermodepth.data.units.InputRange)
+_RANGE = InputRange("counts14", 64, 4196.0, 10077.0, 4274.0, 4364.0, 12000.0)
 
 
 @pytest.fixture(scope="module", params=["fixed", "robust"])
@@ -52,7 +61,9 @@ def exported(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
     """(checkpoint, onnx file, normalization) for each input normalization."""
     torch.set_num_threads(1)
     folder = tmp_path_factory.mktemp(f"export_{request.param}")
-    ckpt = save_test_checkpoint(folder / "best_depth.pt", _params(request.param))
+    ckpt = save_test_checkpoint(
+        folder / "best_depth.pt", _params(request.param), input_range=_RANGE.to_dict()
+    )
     return ckpt, export_onnx(ckpt, folder / "depth.onnx"), request.param
 
 
@@ -72,20 +83,33 @@ def _eager_depth(ckpt: Path, raws: np.ndarray) -> np.ndarray:
     """Independent of the engines: numpy normalization, eager forward, 1 / finest disparity."""
     model, params = load_model(ckpt, torch.device("cpu"))
     m = params.model
-    x = raw_to_input(raws, m.input_mean, m.input_std, m.input_normalization)
+    x = raw_to_input(raws, m.input_mean, m.input_std, m.input_normalization, m.input_units)
     with torch.no_grad():
         return 1.0 / model(torch.from_numpy(x)[:, None])[0][:, 0].numpy()
 
 
-@pytest.mark.parametrize("normalization", ["fixed", "robust"])
-def test_graph_normalization_equals_raw_to_input(normalization: str) -> None:
+@pytest.mark.parametrize(
+    ("normalization", "units", "offset"),
+    [("fixed", "counts14", 0), ("robust", "counts14", 0), ("fixed", "centikelvin", 24000)],
+)
+def test_graph_normalization_equals_raw_to_input(
+    normalization: str, units: str, offset: int
+) -> None:
     rng = np.random.default_rng(1)
-    raws = rng.integers(3000, 12000, (3, 24, 40)).astype(np.uint16)
-    raws[1] = 7000  # a constant frame: the robust spread floor
-    raws[2, :4] = 16000  # a hot object
-    expected = raw_to_input(raws, 0.45, 0.225, normalization)
-    got = normalize_raw(torch.from_numpy(raws.astype(np.float32)), 0.45, 0.225, normalization)
+    raws = rng.integers(3000, 12000, (3, 24, 40)).astype(np.uint16) + np.uint16(offset)
+    raws[1] = 7000 + offset  # a constant frame: the robust spread floor
+    raws[2, :4] = 16000 + offset  # a hot object
+    expected = raw_to_input(raws, 0.45, 0.225, normalization, units)  # type: ignore[arg-type]
+    got = normalize_raw(
+        torch.from_numpy(raws.astype(np.float32)),
+        0.45,
+        0.225,
+        normalization,
+        units,  # type: ignore[arg-type]
+    )
     np.testing.assert_allclose(got.numpy(), expected, rtol=1e-6, atol=1e-6)
+    if units == "centikelvin":  # the 16-bit full scale, not 2^14
+        np.testing.assert_allclose(expected[1], (7000 + offset) / 2**16 / 0.225 - 2, rtol=1e-5)
 
 
 def test_onnx_depth_equals_eager_on_synthetic_frames(
@@ -130,6 +154,23 @@ def test_metadata_round_trip(exported: tuple) -> None:
     meta = read_metadata(path)
     assert json.loads(meta[META_PARAMS]) == config.to_dict(params)
     assert meta["thermodepth.epoch"] == "1" and meta["thermodepth.checkpoint"] == ckpt.name
+    # the training input range travels with the file: infer checks ONNX input against it too
+    assert onnx_input_range(path) == _RANGE == TorchEngine(ckpt, "cpu", 1).input_range
+    assert OnnxEngine(path, threads=1).input_range == _RANGE
+
+
+def test_centikelvin_checkpoint_exports_its_full_scale(tmp_path: Path) -> None:
+    """A model of model.input_units centikelvin: the graph divides by 2^16, as raw_to_input."""
+    ckpt = save_test_checkpoint(tmp_path / "ck.pt", _params(units="centikelvin"))
+    path = export_onnx(ckpt, tmp_path / "ck.onnx")
+    assert onnx_input_range(path) is None  # a checkpoint without a stored range
+    raws = np.random.default_rng(4).integers(28000, 31000, (2, H, W)).astype(np.uint16)
+    (got,) = OnnxEngine(path, threads=1).session.run(None, {"raw": raws})
+    expected = _eager_depth(ckpt, raws)
+    assert np.max(np.abs(got - expected) / expected) < 1e-4
+    # the same weights read as counts14 give another depth: the units are in the graph
+    as_counts = save_test_checkpoint(tmp_path / "c14.pt", _params(units="counts14"))
+    assert np.max(np.abs(_eager_depth(as_counts, raws) - expected) / expected) > 1e-3
 
 
 def _run(capsys: pytest.CaptureFixture[str], *args: object) -> tuple[int, str, str]:

@@ -51,6 +51,7 @@ def small(**overrides: object) -> SynthParams:
         num_val_sequences=1,
         netd=0.05,
         blur_sigma=0.7,
+        sensor="flir14",
         depth_range={"indoor": 20.0, "outdoor": 100.0},
         workers=1,
     )
@@ -484,6 +485,54 @@ def test_unseen_rooms_is_the_former_renderer_bit_for_bit(name: str) -> None:
     params = small(layout="unseen_rooms", height=32, width=40)
     seq = render_sequence(name, params, num_frames=3)
     assert _digest_sequence(seq) == _UNSEEN_ROOMS_DIGESTS[name]
+
+
+# sha256 (first 16 hex digits) of 4 frames of small() rendered by the renderer before
+# synth.sensor existed (commit 7599e30): the default response flir14 must stay bit for bit.
+_DEFAULT_SENSOR_DIGESTS = {
+    "indoor_robust_global": "9920161712614510",
+    "outdoor_robust_night1": "bdfb92ce66c59a4c",
+}
+
+
+@pytest.mark.parametrize("name", sorted(_DEFAULT_SENSOR_DIGESTS))
+def test_default_sensor_is_the_former_renderer_bit_for_bit(name: str) -> None:
+    frames = render_sequence(name, small(sensor="flir14"), num_frames=4).frames
+    assert hashlib.sha256(frames.tobytes()).hexdigest()[:16] == _DEFAULT_SENSOR_DIGESTS[name]
+
+
+def test_sensor_responses_change_the_values_only() -> None:
+    """Same scene, trajectory and random draws: lepton14 is the default's counts through another
+    gain and offset (0.4 x, +1450, before rounding), tlinear16 is 0.01 K per level."""
+    name = "indoor_robust_global"
+    flir = render_sequence(name, small(sensor="flir14"), num_frames=3)
+    lepton = render_sequence(name, small(sensor="lepton14"), num_frames=3)
+    tlinear = render_sequence(name, small(sensor="tlinear16"), num_frames=3)
+    for other in (lepton, tlinear):
+        assert np.array_equal(other.depth, flir.depth) and np.array_equal(other.poses, flir.poses)
+        assert np.array_equal(other.temperature, flir.temperature)
+    # every noise/pattern amplitude scales with the slope, so the whole frame is affine
+    expected = 0.4 * flir.frames.astype(np.float64) + 1450.0
+    assert np.abs(lepton.frames - expected).max() <= 0.5 + 0.4 * 0.5 + 1e-6
+    assert 2900 < np.median(lepton.frames) < 3300  # a Lepton 3 room recording's range
+    assert lepton.frames.max() < 2**14
+    # TLinear: temperature in centi-kelvin, 16-bit, near the true scene temperature
+    assert 27000 < np.median(tlinear.frames) < 31000 and tlinear.frames.max() > 2**14
+    error_k = tlinear.frames / 100.0 - tlinear.temperature
+    assert abs(np.median(error_k)) < 0.15  # fixed pattern, drift, noise: tenths of a kelvin
+    with pytest.raises(ParamsError, match="sensor"):
+        from_mapping(SynthParams, {**to_dict(small()), "sensor": "boson"}, source="p", prefix="")
+
+
+def test_responses_hold_the_scene_in_their_output_word() -> None:
+    from thermodepth.synth.radiometry import RESPONSES, representable_range
+
+    for response in RESPONSES.values():
+        lo, hi = representable_range(response)
+        assert lo < 230.0 and hi > 400.0, response.name  # cold night sky .. hot lamps
+        t = np.linspace(240.0, 380.0, 20)
+        back = counts_to_temperature(temperature_to_counts(t, response), response)
+        np.testing.assert_allclose(back, t, atol=1e-9)
 
 
 def _geometry(plan: object) -> tuple[np.ndarray, np.ndarray, list[str]]:

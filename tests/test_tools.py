@@ -74,6 +74,7 @@ UPSTREAM_VALUES = {
         "pose_inputs": "both_orders",
         "encoder_bn_updates": "upstream",
         "input_normalization": "fixed",
+        "input_units": "counts14",
     },
     "train": {"loss_image_order": "augment_then_map", "lr": 1.0e-4, "pose_lr_scale": 1.0},
 }
@@ -91,3 +92,76 @@ def test_upstream_profile_selects_the_official_value_of_every_switch() -> None:
         if merged[section][key] != value
     }
     assert not wrong, f"profiles/upstream.yaml leaves these off the official value: {wrong}"
+
+
+def _run_tool(script: str, *args: str | Path) -> tuple[int, str, str]:
+    """``python tools/<script> ARGS`` in this process (its ``run_stage`` boundary included)."""
+    import contextlib
+    import io
+    import runpy
+
+    argv, sys.argv = sys.argv, [str(ROOT / "tools" / script), *map(str, args)]
+    out, err, code = io.StringIO(), io.StringIO(), 0
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            runpy.run_path(sys.argv[0], run_name="__main__")
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        sys.argv = argv
+    return code, out.getvalue(), err.getvalue()
+
+
+def test_sensor_variant_rerenders_only_the_test_frames(tmp_path: Path) -> None:
+    """tools/sensor_variant.py on a small synthetic dataset: flir14 (the default response)
+    reproduces the processed test frames bit for bit, tlinear16 changes them into centi-kelvin,
+    and everything else (GT, training sequences, split lists) is the source's own files."""
+    import dataclasses
+
+    import numpy as np
+
+    from thermodepth.config import to_dict
+    from thermodepth.data.extract import extract
+    from thermodepth.data.processed import load_sequence
+    from thermodepth.synth import write_dataset
+
+    base = load_params(ROOT / "params.yaml")
+    synth = dataclasses.replace(
+        base.synth, height=32, width=40, frames_per_sequence={"indoor": 8, "outdoor": 8},
+        fps=5.0, num_val_sequences=1, workers=1,
+    )  # fmt: skip
+    ext = dataclasses.replace(
+        base.extract, raw_root=str(tmp_path / "raw"), height=32, width=40, workers=1
+    )
+    params = dataclasses.replace(base, synth=synth, extract=ext)
+    params_file = tmp_path / "params.yaml"
+    params_file.write_text(yaml.safe_dump(to_dict(params)))
+    write_dataset(tmp_path / "raw", synth)
+    processed = tmp_path / "processed"
+    extract(tmp_path / "raw", processed, ext)
+
+    same, ck = tmp_path / "flir14", tmp_path / "tlinear16"
+    for out, sensor in ((same, "flir14"), (ck, "tlinear16")):
+        code, _, err = _run_tool(
+            "sensor_variant.py", processed, out, "--sensor", sensor, "--params", params_file
+        )
+        assert code == 0, err
+    test_seq = "indoor_robust_dark"
+    src, a, b = (load_sequence(r, test_seq) for r in (processed, same, ck))
+    assert src.stems == a.stems == b.stems
+    for i in range(len(src)):
+        assert np.array_equal(a.read_thermal(i), src.read_thermal(i))  # bit for bit
+        assert np.array_equal(b.read_depth(i), src.read_depth(i))  # the same GT
+        assert 27000 < np.median(b.read_thermal(i)) < 31000  # 0.01 K, not 14-bit counts
+    # a training sequence and the split lists are the source's files (hard links or copies)
+    for rel in ("train_indoor.txt", "indoor_robust_global/Thermal/000001.png"):
+        assert (ck / rel).read_bytes() == (processed / rel).read_bytes()
+    # other synth params than the processed root was made with: refused, one line
+    wrong = tmp_path / "wrong.yaml"
+    other = dataclasses.replace(params, synth=dataclasses.replace(synth, seed=1))
+    wrong.write_text(yaml.safe_dump(to_dict(other)))
+    code, _, err = _run_tool(
+        "sensor_variant.py", processed, tmp_path / "x", "--sensor", "lepton14", "--params", wrong
+    )
+    assert code == 1 and "trajectory rendered from these params differs" in err
+    assert not (tmp_path / "x").exists()

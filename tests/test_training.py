@@ -157,6 +157,7 @@ def _dataset(data: tuple[Path, Path], params: Params, **kw: Any) -> ds.GroupData
         params.model.input_mean,
         params.model.input_std,
         params.model.input_normalization,
+        params.model.input_units,
         seed=7,
         **kw,
     )
@@ -179,7 +180,7 @@ def test_sample_schema_and_unaugmented_content(
     m = tiny_params.model
     np.testing.assert_allclose(
         sample["inputs"][:, 0].numpy(),
-        raw_to_input(raw, m.input_mean, m.input_std, m.input_normalization),
+        raw_to_input(raw, m.input_mean, m.input_std, m.input_normalization, m.input_units),
         rtol=1e-6,
     )
     np.testing.assert_allclose(
@@ -302,7 +303,7 @@ def test_augment_then_map_maps_the_augmented_raw_group(
         np.testing.assert_array_equal(s["images"][:, 0].numpy(), expected.astype(np.float32))
         np.testing.assert_array_equal(
             s["inputs"][:, 0].numpy(),
-            raw_to_input(raw_aug, m.input_mean, m.input_std, m.input_normalization),
+            raw_to_input(raw_aug, m.input_mean, m.input_std, m.input_normalization, m.input_units),
         )
         flips.add(win.flip)
     assert flips == {False, True}

@@ -7,7 +7,9 @@ A checkpoint is a plain dict written with ``torch.save`` and read with ``weights
      "epoch": completed_epochs, "global_step": int,
      "rng": {"torch": ByteTensor, "numpy": {...}, "python": {...}},
      "params": config.to_dict(Params), "metrics": {...last validation...},
-     "best": {"abs_rel": float, "ate": float}}
+     "best": {"abs_rel": float, "ate": float},
+     "input_range": {...}}   # training input range (thermodepth.data.units.InputRange);
+                             # written by training since the sensor-conventions work
 
 Writes are atomic (:func:`thermodepth.fileio.atomic_path`): a run killed while saving leaves the
 previous checkpoint intact, which is what makes resuming after ``kill -9`` safe.
@@ -29,6 +31,7 @@ import torch
 
 from thermodepth import config
 from thermodepth.config import ParamsError
+from thermodepth.data.units import InputRange
 from thermodepth.fileio import atomic_path
 from thermodepth.params import Params, params_from_dict
 
@@ -40,7 +43,9 @@ _REQUIRED_KEYS = ("format", "model", "epoch", "global_step", "params")
 # that value (and only then), so older checkpoints keep loading; any other missing key is an error.
 KEYS_ADDED: dict[tuple[str, str], Any] = {
     ("synth", "layout"): "unseen_rooms",
+    ("synth", "sensor"): "flir14",
     ("model", "input_normalization"): "fixed",
+    ("model", "input_units"): "counts14",
     ("model", "pose_net"): "squeeze_each",
     ("model", "pose_scale"): 0.01,
     ("model", "pose_inputs"): "both_orders",
@@ -306,9 +311,15 @@ def load_model(path: str | Path, device: torch.device) -> tuple[Any, Params]:
     Returns:
         ``(model, params)``: the network on ``device`` in eval mode, and the stored params.
     """
+    return model_from_state(load_checkpoint(path), path, device)
+
+
+def model_from_state(
+    state: dict[str, Any], path: str | Path, device: torch.device
+) -> tuple[Any, Params]:
+    """:func:`load_model` on a checkpoint already read by :func:`load_checkpoint`."""
     from thermodepth.models import DepthPoseNet  # the networks module is heavy; import on use
 
-    state = load_checkpoint(path)
     params = checkpoint_params(state, path)
     # Never read the ImageNet file here: the checkpoint provides every weight.
     model = DepthPoseNet(params.model, load_pretrained=False)
@@ -316,3 +327,13 @@ def load_model(path: str | Path, device: torch.device) -> tuple[Any, Params]:
     model.to(device)
     model.eval()
     return model, params
+
+
+def stored_input_range(state: dict[str, Any], path: str | Path) -> InputRange | None:
+    """The training input range a checkpoint stores (None: written before it was stored)."""
+    if "input_range" not in state:
+        return None
+    try:
+        return InputRange.from_dict(state["input_range"], str(path))
+    except ValueError as err:
+        raise CheckpointError(str(err)) from None

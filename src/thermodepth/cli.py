@@ -1,15 +1,18 @@
 """The ``thermodepth`` console script.
 
 ``thermodepth infer --checkpoint CKPT --input INPUT --output DIR`` runs a trained depth network on
-raw 16-bit thermal frames and writes, per frame, ``<stem>.npy`` (float32 ``[H, W]`` depth at the
+raw 16-bit thermal frames (or float temperatures, ``--input-units``), checked against the
+checkpoint's sensor value convention and training input range (:mod:`thermodepth.data.units`),
+and writes, per frame, ``<stem>.npy`` (float32 ``[H, W]`` depth at the
 input's resolution, or the model's with ``--resolution model``) and ``<stem>.png`` (the mapped
 thermal input beside the magma-coloured depth); ``--engine onnx`` runs it with ONNX Runtime.
 
 ``thermodepth export --checkpoint CKPT --format onnx --output FILE`` writes the depth network as
 one ONNX file (raw uint16 frames in, depth out; :mod:`thermodepth.export`).
 
-Failures a user can cause (missing/foreign checkpoint, 8-bit frames, empty folder, unreadable
-video, an output that overlaps the input, a full disk) end with one ``error: ...`` line on
+Failures a user can cause (missing/foreign checkpoint, 8-bit frames, values the checkpoint's
+convention cannot hold, empty folder, unreadable video, an output that overlaps the input, a full
+disk) end with one ``error: ...`` line on
 stderr and exit code 1, with ``DIR`` / ``FILE`` as it was.
 """
 
@@ -30,6 +33,9 @@ if TYPE_CHECKING:  # cv2 is imported where a video is opened (`thermodepth --hel
     import cv2
 
 VIDEO_SUFFIXES = (".mkv", ".avi", ".mp4", ".mov", ".webm")
+TIFF_SUFFIXES = (".tif", ".tiff")
+# Frame dtypes a source may deliver: raw 16-bit values, or float temperatures (--input-units).
+FRAME_DTYPES = (np.uint16, np.float32, np.float64)
 INFER_WRITER = "infer"  # the marker atomic_dir leaves in --output (thermodepth.fileio)
 VIDEO_NAME = "side_by_side.mp4"  # --video: written into DIR
 DEFAULT_FPS = 10.0  # frame rate of the MP4 when the input is not a video with a known rate
@@ -39,10 +45,19 @@ Predict depth from raw thermal frames with a trained thermodepth checkpoint.
 
 INPUT is one of:
   * a folder of one-channel 16-bit PNGs (raw counts, e.g. ViViD's Thermal/ folder),
-    processed in natural file-name order (2.png before 10.png);
-  * a .npy stack of raw frames, uint16 [N, H, W] (or one [H, W] frame);
+    processed in natural file-name order (2.png before 10.png), or of TIFFs (16-bit or float);
+  * a .npy stack of raw frames, uint16 [N, H, W] (or one [H, W] frame), or float temperatures;
   * a video with 16-bit gray frames (e.g. FFV1 gray16le in .mkv/.avi).
-The network needs the raw counts: 8-bit (normalized or colour-mapped) frames are refused.
+The network needs the raw values: 8-bit (normalized or colour-mapped) frames are refused.
+
+Sensor values: the checkpoint stores what its training data were (model.input_units:
+counts14 = 14-bit raw counts, the default; counts16; centikelvin = radiometric TLinear, 0.01 K).
+--input-units says what INPUT is (default: the same): counts14 | counts16 | centikelvin |
+kelvin | celsius (float frames, converted to centikelvin). A checkpoint with the fixed input
+normalization takes its own units only (centikelvin ones also kelvin/celsius); one with the
+robust normalization takes any. Values the units cannot hold (above 2^14 for counts14) are
+refused; a frame whose median lies outside the checkpoint's training input range gets one
+warning line (fixed normalization only). What to set for which camera: docs/inference.md.
 
 Frames are resized to the model's training resolution (stored in the checkpoint) for the
 network; its depth is resized back to the input's resolution (bilinear in inverse depth;
@@ -73,13 +88,14 @@ class FrameSource:
     _stack: np.ndarray | None = None
 
     def frames(self) -> Iterator[tuple[str, np.ndarray]]:
-        """Yield ``(stem, raw uint16 [H, W])`` in order."""
-        from thermodepth.data.files import read_thermal_png
+        """Yield ``(stem, raw [H, W])`` in order (uint16, or float temperatures)."""
+        from thermodepth.data.files import read_thermal_png, read_thermal_tiff
         from thermodepth.data.layout import frame_name
 
         if self.kind == "folder":
             for item in self._items:
-                yield item.stem, read_thermal_png(item)
+                tiff = item.suffix.lower() in TIFF_SUFFIXES
+                yield item.stem, read_thermal_tiff(item) if tiff else read_thermal_png(item)
         elif self.kind == "npy":
             assert self._stack is not None
             for i, frame in enumerate(self._stack):
@@ -109,10 +125,11 @@ def _check_raw(frame: np.ndarray, where: str) -> np.ndarray:
         raise ValueError(
             f"{where}: {frame.ndim}-D frames of shape {frame.shape}; expected one channel"
         )
-    if frame.dtype != np.uint16:
+    if frame.dtype not in FRAME_DTYPES:
         raise ValueError(
             f"{where}: {frame.dtype} frames ({8 * frame.dtype.itemsize}-bit); the network needs "
-            "raw 16-bit thermal counts, not normalized or colour-mapped images"
+            "raw 16-bit thermal values (or float temperatures), not normalized or colour-mapped "
+            "images"
         )
     return frame
 
@@ -135,17 +152,22 @@ def open_source(path: str | Path) -> FrameSource:
     Raises:
         ValueError: missing path, empty folder, unsupported file, 8-bit or multi-channel frames.
     """
-    from thermodepth.data.files import png_size, read_thermal_png
-    from thermodepth.data.layout import sorted_frames
+    from thermodepth.data.files import png_size, read_thermal_png, read_thermal_tiff
+    from thermodepth.data.layout import frame_sort_key, sorted_frames
 
     path = Path(path)
     if path.is_dir():
         items = tuple(sorted_frames(path, ".png"))
-        if not items:
-            raise ValueError(f"{path}: no .png frames in this folder")
-        for item in items:  # headers only: a decompression bomb anywhere fails before any work
-            png_size(item)
-        read_thermal_png(items[0])  # fail now on an 8-bit or corrupt first frame
+        if items:
+            for item in items:  # headers only: a decompression bomb anywhere fails before work
+                png_size(item)
+            read_thermal_png(items[0])  # fail now on an 8-bit or corrupt first frame
+            return FrameSource(path, "folder", len(items), _items=items)
+        tiffs = [f for s in TIFF_SUFFIXES for f in sorted_frames(path, s)]
+        if not tiffs:
+            raise ValueError(f"{path}: no .png frames in this folder (nor .tif/.tiff)")
+        items = tuple(sorted(tiffs, key=frame_sort_key))
+        read_thermal_tiff(items[0])  # fail now on an 8-bit or corrupt first frame
         return FrameSource(path, "folder", len(items), _items=items)
     if not path.exists():
         raise ValueError(f"{path}: input not found")
@@ -175,8 +197,8 @@ def open_source(path: str | Path) -> FrameSource:
         cap.release()
         return FrameSource(path, "video", max(count, 1), fps if fps > 0 else DEFAULT_FPS)
     raise ValueError(
-        f"{path}: unsupported input (expected a folder of 16-bit PNGs, a .npy stack or a video "
-        f"{'/'.join(VIDEO_SUFFIXES)})"
+        f"{path}: unsupported input (expected a folder of 16-bit PNGs or TIFFs, a .npy stack or "
+        f"a video {'/'.join(VIDEO_SUFFIXES)})"
     )
 
 
@@ -192,6 +214,8 @@ class InferOptions:
     resolution: str = "input"  # "input": depth at the frames' size; "model": training size
     png: bool = True  # per-frame side-by-side PNGs
     video: bool = False  # one side-by-side MP4 of all frames (VIDEO_NAME)
+    # what the input's values are (thermodepth.data.units.FRAME_UNITS); None: the checkpoint's
+    input_units: str | None = None
 
 
 @dataclass
@@ -202,16 +226,20 @@ class InferSummary:
     size: tuple[int, int] = (0, 0)
     seconds: float = 0.0
     engine_seconds: float = 0.0
+    out_of_range: int = 0  # frames whose level lies outside the training input range
 
     def line(self, output: Path, engine: str) -> str:
         """The summary line ``infer`` prints."""
         fps = self.frames / self.seconds if self.seconds > 0 else 0.0
         net = self.frames / self.engine_seconds if self.engine_seconds > 0 else 0.0
         h, w = self.size
-        return (
+        line = (
             f"{output}: depth for {self.frames} frames at {h}x{w} ({engine} engine): "
             f"{fps:.1f} frames/s end to end, {net:.1f} frames/s depth alone"
         )
+        if self.out_of_range:
+            line += f"; {self.out_of_range} frames outside the training input range (see warning)"
+        return line
 
 
 class _VideoOut:
@@ -255,6 +283,7 @@ def run_infer(
     from tqdm import tqdm
 
     from thermodepth.data.preprocess import resize_thermal
+    from thermodepth.data.units import FRAME_UNITS, InputCheck
     from thermodepth.engines import open_engine
     from thermodepth.fileio import atomic_dir, check_disjoint, check_replaceable
     from thermodepth.mapping import apply_method
@@ -263,7 +292,18 @@ def run_infer(
 
     check_disjoint([output], [checkpoint, source.path])
     check_replaceable(output, INFER_WRITER)
+    if options.input_units is not None and options.input_units not in FRAME_UNITS:
+        raise ValueError(f"--input-units must be one of {', '.join(FRAME_UNITS)}")
     engine = open_engine(options.engine, checkpoint, options.device, options.threads)
+    model_params = engine.params.model
+    check = InputCheck(
+        model_params.input_units,
+        model_params.input_normalization,
+        model_params.input_std,
+        options.input_units,  # checked above
+        engine.input_range,
+        str(checkpoint),
+    )
     m = engine.params.mapping
     model_size = (engine.params.train.height, engine.params.train.width)
     summary = InferSummary()
@@ -297,6 +337,7 @@ def run_infer(
                 video.write(side_by_side(mapped[0], depth))
 
     batch: list[tuple[str, np.ndarray]] = []
+    warned = False
     start = time.perf_counter()
     with (
         atomic_dir(output, INFER_WRITER) as tmp,
@@ -304,8 +345,12 @@ def run_infer(
     ):
         video = _VideoOut(tmp / VIDEO_NAME, source.fps) if options.video else None
         try:
-            for item in source.frames():
-                batch.append(item)
+            for stem, frame in source.frames():
+                # the convention and range checks; float temperatures become centi-kelvin
+                batch.append((stem, check.frame(frame, f"{source.path} (frame {stem})")))
+                if check.warning is not None and not warned:
+                    tqdm.write(f"warning: {check.warning}", file=sys.stderr)
+                    warned = True
                 if len(batch) == options.batch_size:
                     flush(batch, tmp, video)
                     summary.frames += len(batch)
@@ -319,6 +364,7 @@ def run_infer(
             if video is not None:
                 video.close()
     summary.seconds = time.perf_counter() - start
+    summary.out_of_range = check.out_of_range
     return summary
 
 
@@ -334,6 +380,7 @@ written atomically. See docs/inference.md.
 
 
 def _build_parser() -> argparse.ArgumentParser:
+    from thermodepth.data.units import FRAME_UNITS
     from thermodepth.engines import ENGINES
 
     parser = argparse.ArgumentParser(
@@ -367,6 +414,13 @@ def _build_parser() -> argparse.ArgumentParser:
         "--threads", type=int, default=0, help="intra-op CPU threads (default 0: engine default)"
     )
     infer.add_argument("--batch-size", type=int, default=8, help="frames per forward pass")
+    infer.add_argument(
+        "--input-units",
+        choices=FRAME_UNITS,
+        default=None,
+        help="what INPUT's values are (default: the checkpoint's model.input_units); kelvin and "
+        "celsius are float frames",
+    )
     infer.add_argument(
         "--resolution",
         choices=("input", "model"),
@@ -426,6 +480,7 @@ def _infer(args: argparse.Namespace) -> str:
         resolution=args.resolution,
         png=not args.no_png,
         video=args.video,
+        input_units=args.input_units,
     )
     summary = run_infer(args.checkpoint, source, args.output, options)
     return summary.line(args.output, args.engine)

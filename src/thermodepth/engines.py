@@ -20,6 +20,8 @@ from thermodepth.params import Params
 if TYPE_CHECKING:
     import onnxruntime
 
+    from thermodepth.data.units import InputRange
+
 EngineName = Literal["torch", "onnx"]
 ENGINES: tuple[EngineName, ...] = ("torch", "onnx")
 # ONNX Runtime graph optimization levels by name (SessionOptions.graph_optimization_level).
@@ -31,6 +33,8 @@ class DepthEngine(Protocol):
 
     name: str
     params: Params
+    # the checkpoint's training input range (None: a checkpoint from before it was stored)
+    input_range: InputRange | None
 
     def predict(self, raws: np.ndarray) -> np.ndarray:
         """uint16 ``[N, H, W]`` raw counts → float32 depth ``[N, train.height, train.width]``."""
@@ -69,12 +73,14 @@ class TorchEngine:
     def __init__(self, checkpoint: str | Path, device: str = "cpu", threads: int = 0) -> None:
         import torch
 
-        from thermodepth.checkpoint import load_model
+        from thermodepth.checkpoint import load_checkpoint, model_from_state, stored_input_range
         from thermodepth.predict import resolve_device
 
         if threads > 0:
             torch.set_num_threads(threads)
-        self.model, self.params = load_model(checkpoint, resolve_device(device))
+        state = load_checkpoint(checkpoint)
+        self.model, self.params = model_from_state(state, checkpoint, resolve_device(device))
+        self.input_range = stored_input_range(state, checkpoint)
 
     def predict(self, raws: np.ndarray) -> np.ndarray:
         from thermodepth.predict import predict_depth
@@ -117,20 +123,27 @@ class OnnxEngine:
         require_onnx("onnxruntime")
         import onnxruntime as ort
 
-        from thermodepth.export import INPUT_NAME, onnx_params
+        from thermodepth.export import INPUT_NAME, onnx_input_range, onnx_params
 
         model = Path(model)
         content: str | bytes
         if model.suffix == ".pt":
             import torch
 
-            from thermodepth.checkpoint import load_model
+            from thermodepth.checkpoint import (
+                load_checkpoint,
+                model_from_state,
+                stored_input_range,
+            )
             from thermodepth.export import build_onnx
 
-            net, self.params = load_model(model, torch.device("cpu"))
+            state = load_checkpoint(model)
+            net, self.params = model_from_state(state, model, torch.device("cpu"))
+            self.input_range = stored_input_range(state, model)
             content = build_onnx(net, self.params).SerializeToString()
         else:
             self.params = onnx_params(model)
+            self.input_range = onnx_input_range(model)
             content = str(model)
         self.session = ort.InferenceSession(
             content, session_options(threads, optimization), providers=["CPUExecutionProvider"]

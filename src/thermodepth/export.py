@@ -2,7 +2,8 @@
 
 Graph contract (``docs/inference.md``):
 
-* input ``raw``: uint16 ``[N, H, W]`` raw counts, N, H and W dynamic (H and W multiples of 8,
+* input ``raw``: uint16 ``[N, H, W]`` raw values in the checkpoint's ``model.input_units``
+  (14-bit counts by default), N, H and W dynamic (H and W multiples of 8,
   :data:`thermodepth.models.SIZE_MULTIPLE`). The input normalization of the checkpoint
   (``model.input_normalization``: ``fixed`` or ``robust``, :func:`thermodepth.data.preprocess.
   raw_to_input`) is *inside* the graph, so the file alone turns camera counts into depth and a
@@ -13,7 +14,9 @@ Graph contract (``docs/inference.md``):
 * output ``depth``: float32 ``[N, H, W]`` = 1 / finest disparity, the same as
   :func:`thermodepth.predict.depth_from_inputs` (arbitrary monocular scale).
 * metadata (``metadata_props``): :data:`META_FORMAT`, the checkpoint's resolved params as JSON
-  (:data:`META_PARAMS`), its epoch and file name, and a one-line description of the input.
+  (:data:`META_PARAMS`), its epoch and file name, a one-line description of the input, and the
+  training input range (:data:`META_INPUT_RANGE`, JSON, :class:`thermodepth.data.units.
+  InputRange`) when the checkpoint has one (``infer`` checks frames against it).
 
 The graph is written by PyTorch's TorchScript-based exporter (``dynamo=False``): the
 torch.export-based one needs the ``onnxscript`` package besides ``onnx``. That exporter has no
@@ -36,9 +39,9 @@ import torch
 from torch import Tensor, nn
 
 from thermodepth import config
-from thermodepth.data.layout import RAW_MAX
 from thermodepth.data.preprocess import ROBUST_MIN_SPREAD
-from thermodepth.params import InputNormalization, Params
+from thermodepth.data.units import InputRange, full_scale
+from thermodepth.params import InputNormalization, InputUnits, Params
 
 if TYPE_CHECKING:  # onnx is imported where a graph is built or read
     import onnx
@@ -57,9 +60,11 @@ META_EPOCH = "thermodepth.epoch"
 META_SOURCE = "thermodepth.checkpoint"
 META_INPUT = "thermodepth.input"
 META_QUANTIZATION = "thermodepth.quantization"
+META_INPUT_RANGE = "thermodepth.input_range"
 INPUT_DESCRIPTION = (
-    "raw uint16 counts [N, H, W] (H, W multiples of 8; the training resolution is "
-    "params.train.height x width); normalization model.input_normalization is in the graph; "
+    "raw uint16 values [N, H, W] in params.model.input_units (H, W multiples of 8; the training "
+    "resolution is params.train.height x width); normalization model.input_normalization is in "
+    "the graph; "
     "output depth float32 [N, H, W], arbitrary monocular scale"
 )
 # The three quartiles of the robust normalization (raw_to_input's np.percentile).
@@ -67,7 +72,7 @@ _QUARTILES = (0.25, 0.5, 0.75)
 
 
 def normalize_raw(
-    raw: Tensor, mean: float, std: float, normalization: InputNormalization
+    raw: Tensor, mean: float, std: float, normalization: InputNormalization, units: InputUnits
 ) -> Tensor:
     """The torch twin of :func:`thermodepth.data.preprocess.raw_to_input`, for the graph.
 
@@ -84,7 +89,7 @@ def normalize_raw(
         float32 ``[N, H, W]``.
     """
     if normalization == "fixed":
-        return (raw / float(RAW_MAX) - mean) / std
+        return (raw / float(full_scale(units)) - mean) / std
     if normalization != "robust":
         raise ValueError(f"unknown input normalization {normalization!r} (fixed | robust)")
     flat = raw.reshape(raw.shape[0], -1)
@@ -119,9 +124,10 @@ class RawDepthGraph(nn.Module):
         self.mean = params.model.input_mean
         self.std = params.model.input_std
         self.normalization: InputNormalization = params.model.input_normalization
+        self.units: InputUnits = params.model.input_units
 
     def forward(self, raw: Tensor) -> Tensor:
-        x = normalize_raw(raw, self.mean, self.std, self.normalization)
+        x = normalize_raw(raw, self.mean, self.std, self.normalization, self.units)
         disparity = self.depth_decoder(self.encoder(x[:, None]))[0]
         return 1.0 / disparity[:, 0]
 
@@ -169,7 +175,8 @@ def build_onnx(
     import onnx
 
     graph = RawDepthGraph(model.cpu().eval(), params).eval()
-    sample = torch.full((1, params.train.height, params.train.width), RAW_MAX / 2)
+    level = full_scale(params.model.input_units) / 2
+    sample = torch.full((1, params.train.height, params.train.width), level)
     sample += torch.arange(sample[0].numel(), dtype=torch.float32).reshape(sample.shape) % 97
     dims = {0: "N", 1: "H", 2: "W"}
     with (
@@ -291,16 +298,21 @@ def export_onnx(
         ValueError: ``output`` is the checkpoint or a directory; no calibration frames.
         OSError: ``output`` cannot be written (one line naming it).
     """
-    from thermodepth.checkpoint import load_checkpoint, load_model
+    from thermodepth.checkpoint import load_checkpoint, model_from_state, stored_input_range
     from thermodepth.engines import require_onnx
     from thermodepth.fileio import atomic_path, check_disjoint
 
     require_onnx("onnx")
     checkpoint, output = Path(checkpoint), Path(output)
     check_disjoint([output], [checkpoint] + ([Path(calibration)] if calibration else []))
-    model, params = load_model(checkpoint, torch.device("cpu"))
-    epoch = load_checkpoint(checkpoint)["epoch"]
-    meta = {META_EPOCH: str(epoch), META_SOURCE: checkpoint.name, META_QUANTIZATION: "none"}
+    state = load_checkpoint(checkpoint)
+    model, params = model_from_state(state, checkpoint, torch.device("cpu"))
+    meta = {
+        META_EPOCH: str(state["epoch"]),
+        META_SOURCE: checkpoint.name,
+        META_QUANTIZATION: "none",
+        **input_range_metadata(stored_input_range(state, checkpoint)),
+    }
     frames = None
     if calibration is not None:
         size = (params.train.height, params.train.width)
@@ -352,3 +364,22 @@ def onnx_params(path: str | Path) -> Params:
         raise ValueError(f"{path}: unreadable {META_PARAMS} metadata ({err})") from None
     # The checkpoint's reader: keys added since the export get their former behaviour's value.
     return checkpoint_params({"params": stored}, path)
+
+
+def input_range_metadata(input_range: InputRange | None) -> dict[str, str]:
+    """The :data:`META_INPUT_RANGE` entry of a training input range (none without one)."""
+    if input_range is None:
+        return {}
+    return {META_INPUT_RANGE: json.dumps(input_range.to_dict(), sort_keys=True)}
+
+
+def onnx_input_range(path: str | Path) -> InputRange | None:
+    """The training input range stored in a thermodepth ONNX file (None if it has none)."""
+    meta = read_metadata(path)
+    if META_INPUT_RANGE not in meta:
+        return None
+    try:
+        stored = json.loads(meta[META_INPUT_RANGE])
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: unreadable {META_INPUT_RANGE} metadata ({err})") from None
+    return InputRange.from_dict(stored, f"{path} ({META_INPUT_RANGE})")

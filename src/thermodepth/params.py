@@ -22,6 +22,11 @@ SCENE_TYPES: tuple[str, ...] = ("indoor", "outdoor")
 # train.loss_image_order (thermodepth.training.dataset): whether the loss images are mapped before
 # or after the shared flip / scale-crop / resize.
 LossImageOrder = Literal["map_then_augment", "augment_then_map"]
+# synth.sensor (thermodepth.synth.radiometry.RESPONSES): the synthetic camera's response.
+SensorResponseName = Literal["flir14", "lepton14", "tlinear16"]
+# model.input_units (thermodepth.data.units): what the raw uint16 values of the training data
+# are — 14-bit counts (ViViD's FLIR, the default), 16-bit counts, radiometric TLinear 0.01 K.
+InputUnits = Literal["counts14", "counts16", "centikelvin"]
 
 
 # Seeds go to numpy/torch/python generators; numpy's legacy seeding takes [0, 2^32).
@@ -80,6 +85,9 @@ class SynthParams:
     num_val_sequences: int
     netd: float
     blur_sigma: float
+    # The camera response (temperature -> raw values, bit depth): flir14 (default, ViViD-like
+    # 14-bit counts) | lepton14 (another gain/offset) | tlinear16 (16-bit centi-kelvin).
+    sensor: SensorResponseName
     depth_range: dict[str, float]
     workers: int
 
@@ -176,6 +184,9 @@ class ModelParams:
 
     encoder: Literal["resnet18", "resnet50"]
     pretrained_weights: str | None
+    # What the training data's raw values are (thermodepth.data.units): the full scale of the
+    # fixed normalization (2^14 for counts14, 2^16 otherwise) and what infer checks input against.
+    input_units: InputUnits
     input_normalization: InputNormalization
     input_mean: float
     input_std: float

@@ -28,7 +28,7 @@ from thermodepth.data.preprocess import raw_to_input, resize_thermal
 from thermodepth.geometry import pose_vec2mat
 from thermodepth.metric_keys import CONSTANT_VELOCITY, STATIC
 from thermodepth.metrics import mean_rigid_motion
-from thermodepth.params import InputNormalization, Params
+from thermodepth.params import InputNormalization, InputUnits, Params
 
 if TYPE_CHECKING:  # annotations only: predict does not need the model code to run
     from thermodepth.models import DepthPoseNet
@@ -60,13 +60,15 @@ def prepare_inputs(
     mean: float,
     std: float,
     normalization: InputNormalization,
+    units: InputUnits,
 ) -> np.ndarray:
     """Network inputs from raw frames.
 
     Args:
-        raws: ``[N, H, W]`` raw counts (uint16).
+        raws: ``[N, H, W]`` raw values (uint16).
         height, width: the model's resolution.
-        mean, std, normalization: ``model.input_mean``/``input_std``/``input_normalization``.
+        mean, std, normalization, units: ``model.input_mean``/``input_std``/
+            ``input_normalization``/``input_units``.
 
     Returns:
         float32 ``[N, 1, height, width]``.
@@ -77,7 +79,7 @@ def prepare_inputs(
     if raws.dtype != np.uint16:
         raise ValueError(f"prepare_inputs: expected uint16 raw counts, got {raws.dtype}")
     resized = np.stack([resize_thermal(r, height, width) for r in raws])
-    return raw_to_input(resized, mean, std, normalization)[:, None]
+    return raw_to_input(resized, mean, std, normalization, units)[:, None]
 
 
 @torch.no_grad()
@@ -122,6 +124,7 @@ def predict_depth(
             params.model.input_mean,
             params.model.input_std,
             params.model.input_normalization,
+            params.model.input_units,
         )
         depth = depth_from_inputs(model, torch.from_numpy(chunk).to(device))
         out.append(depth[:, 0].float().cpu().numpy())
@@ -173,6 +176,7 @@ def consecutive_relative_poses(
             params.model.input_mean,
             params.model.input_std,
             params.model.input_normalization,
+            params.model.input_units,
         )
         imgs = torch.from_numpy(chunk).to(device)
         tgt_feats = ref_feats = None

@@ -102,6 +102,41 @@ def read_thermal_png(path: str | Path, shape: tuple[int, int] | None = None) -> 
     return image
 
 
+def read_thermal_tiff(path: str | Path) -> np.ndarray:
+    """Read a thermal frame from a one-channel TIFF: uint16 raw values or float temperatures.
+
+    Returns ``[H, W]`` uint16, float32 or float64, as stored (``infer --input-units`` says what
+    the values are). OpenCV's own decoder limit on the pixel count applies (no header check
+    here, unlike :func:`png_size`).
+
+    Raises:
+        ValueError: unreadable or corrupt file; 8-bit, multi-channel or other sample types.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read thermal frame ({err.strerror})") from None
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ValueError(f"{path}: not a readable TIFF (corrupt thermal frame)")
+    if image.ndim == 3 and image.shape[2] > 1:
+        raise ValueError(
+            f"{path}: {image.shape[2]}-channel {image.dtype} image; the method needs one-channel "
+            "raw values or temperatures"
+        )
+    if image.ndim == 3:
+        image = image[:, :, 0]
+    if image.dtype not in (np.uint16, np.float32, np.float64):
+        raise ValueError(
+            f"{path}: {image.dtype} TIFF; expected raw 16-bit values or float temperatures "
+            "(an 8-bit image is a normalized frame)"
+        )
+    if image.size > MAX_FRAME_PIXELS:
+        raise ValueError(f"{path}: {image.shape} pixels, more than a thermal frame may have")
+    return image
+
+
 def read_depth_png(
     path: str | Path, scale: float, shape: tuple[int, int] | None = None
 ) -> np.ndarray:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from thermodepth.data.layout import RAW_MAX
-from thermodepth.params import InputNormalization
+from thermodepth.data.units import full_scale
+from thermodepth.params import InputNormalization, InputUnits
 
 # Floor of the per-frame spread in ``robust`` mode (counts): only guards a constant frame.
 ROBUST_MIN_SPREAD = 1.0
@@ -32,26 +32,32 @@ def resize_thermal(image: np.ndarray, height: int, width: int) -> np.ndarray:
 
 
 def raw_to_input(
-    raw: np.ndarray, mean: float, std: float, normalization: InputNormalization
+    raw: np.ndarray,
+    mean: float,
+    std: float,
+    normalization: InputNormalization,
+    units: InputUnits,
 ) -> np.ndarray:
-    """Network input from raw counts ``[..., H, W]`` as float32, frame by frame.
+    """Network input from raw values ``[..., H, W]`` as float32, frame by frame.
 
-    * ``fixed`` (the paper and the official code): ``(raw / 2**14 - mean) / std`` — one
-      mean/std for the one channel (upstream's ``Normalize`` carries three channels' mean/std
-      for the one thermal channel; only the first of each is used). On raw thermal this leaves
-      the scene's texture (tenths of a kelvin, a few counts) at ~1e-3 of the input range, next
-      to hot objects thousands of counts away.
+    * ``fixed`` (the paper and the official code): ``(raw / full_scale - mean) / std`` with the
+      full scale of ``units`` (``model.input_units``, :data:`thermodepth.data.units.FULL_SCALE`:
+      2**14 for the default ``counts14``, upstream's ``raw / 2**14``; 2**16 for ``counts16`` and
+      ``centikelvin``) — one mean/std for the one channel (upstream's ``Normalize`` carries three
+      channels' mean/std for the one thermal channel; only the first of each is used). On raw
+      thermal this leaves the scene's texture (tenths of a kelvin, a few counts) at ~1e-3 of the
+      input range, next to hot objects thousands of counts away.
     * ``robust`` (our deviation, measured in docs/training.md): per frame,
       ``asinh((raw - median) / IQR)`` with ``IQR = p75 - p25`` of that frame's counts
       (floored at :data:`ROBUST_MIN_SPREAD`). A monotonic, per-frame invertible map: the
       ambient surfaces span about ±1, a lamp thousands of counts above ambient about +5
       (asinh compresses it logarithmically instead of clipping). Independent of the camera's
-      gain, offset and bit depth; ``mean``/``std`` are not used. The loss images are untouched
-      (they come from the mapping, TCTR + LDE).
+      gain, offset and bit depth; ``mean``/``std``/``units`` are not used. The loss images are
+      untouched (they come from the mapping, TCTR + LDE).
     """
     x = raw.astype(np.float32)
     if normalization == "fixed":
-        return ((x / RAW_MAX) - mean) / std
+        return ((x / full_scale(units)) - mean) / std
     if normalization != "robust":
         raise ValueError(f"unknown input normalization {normalization!r} (fixed | robust)")
     if x.ndim < 2:

@@ -21,7 +21,7 @@ import numpy as np
 
 from thermodepth.camera import centred_intrinsics, project_points, unit_depth_rays
 from thermodepth.params import SynthParams
-from thermodepth.synth.radiometry import temperature_to_counts
+from thermodepth.synth.radiometry import Response, get_response, temperature_to_counts
 from thermodepth.synth.scenes import FIRST_BOX_ID, GROUND_ID, Scene, build_indoor, build_outdoor
 from thermodepth.synth.sensor import Sensor, expose, make_sensor
 from thermodepth.synth.sequences import SequenceSpec, parse_sequence, sequence_seed, space_seed
@@ -51,7 +51,8 @@ class SequenceData:
 
     Attributes:
         name: sequence name.
-        frames: uint16 ``[N, H, W]`` raw counts (14-bit range).
+        frames: uint16 ``[N, H, W]`` raw values (``synth.sensor``'s units: 14-bit counts by
+            default).
         depth: float32 ``[N, H, W]`` z-depth (m), 0 = no measurement (sky, beyond range).
         poses: float64 ``[N, 3, 4]`` camera-to-world ``[R | t]``.
         K: float64 ``[3, 3]`` intrinsics at the rendered resolution.
@@ -87,6 +88,7 @@ class SequencePlan:
     trajectory: Trajectory | SampledTrajectory
     scene: Scene
     sensor: Sensor
+    response: Response
     depth_range: float
 
 
@@ -137,8 +139,11 @@ def plan_sequence(name: str, params: SynthParams, num_frames: int | None = None)
     else:
         raise ValueError(f"unknown synth.layout {params.layout!r}")
     shape = (params.height, params.width)
+    # synth.sensor changes the response only: scene, trajectory and every random draw stay
+    # the same (the sensor's draws are scaled by the response's slope).
+    response = get_response(params.sensor)
     sensor = make_sensor(
-        _rng(seed, _STREAM_SENSOR), shape, scene.ambient, params.netd, params.blur_sigma
+        _rng(seed, _STREAM_SENSOR), shape, scene.ambient, params.netd, params.blur_sigma, response
     )
     times = np.arange(n) / params.fps
     return SequencePlan(
@@ -152,6 +157,7 @@ def plan_sequence(name: str, params: SynthParams, num_frames: int | None = None)
         trajectory=traj,
         scene=scene,
         sensor=sensor,
+        response=response,
         depth_range=params.depth_range[spec.scene],
     )
 
@@ -162,9 +168,8 @@ def iter_frames(plan: SequencePlan) -> Iterator[tuple[np.ndarray, np.ndarray, np
     rays_cam = camera_rays(plan.K, plan.shape)
     for i, (t, pose) in enumerate(zip(plan.times, plan.poses, strict=True)):
         temp, depth = render_view(plan.scene, pose, plan.K, rays_cam, plan.depth_range)
-        raw = expose(
-            temperature_to_counts(temp), plan.sensor, float(t), _rng(plan.seed, _STREAM_FRAME, i)
-        )
+        counts = temperature_to_counts(temp, plan.response)
+        raw = expose(counts, plan.sensor, float(t), _rng(plan.seed, _STREAM_FRAME, i))
         yield raw, depth, temp
 
 

@@ -1,9 +1,10 @@
 """Microbolometer sensor model: optics blur, fixed-pattern noise, slow offset drift, temporal
-noise (NETD), 14-bit quantization.
+noise (NETD), quantization to the response's output word (14 bits by default; ``synth.sensor``).
 
 Amplitudes are specified in kelvin at the sequence's ambient temperature and converted to
-counts with the response slope there (:func:`radiometry.response_slope`), as a camera's NETD
-spec is. Fixed pattern and drift belong to one sequence (the camera's state after its last
+raw units with the response slope there (:func:`radiometry.response_slope`), as a camera's NETD
+spec is; every response therefore draws the same random numbers, scaled by its own slope.
+Fixed pattern and drift belong to one sequence (the camera's state after its last
 non-uniformity correction); temporal noise is drawn per frame from a per-frame generator, so
 any frame can be reproduced alone.
 """
@@ -15,8 +16,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from thermodepth.data.layout import RAW_MAX
-from thermodepth.synth.radiometry import response_slope, temperature_to_counts
+from thermodepth.synth.radiometry import (
+    DEFAULT_RESPONSE,
+    Response,
+    response_slope,
+    temperature_to_counts,
+)
 
 # Residual non-uniformity after the camera's flat-field correction, relative to NETD: per-pixel
 # offsets, column offsets (readout stripes) and a small gain spread. Drift: a slow offset wander
@@ -40,6 +45,7 @@ class Sensor:
         noise_std: temporal noise standard deviation (counts) = NETD × dS/dT at ambient.
         drift: ``(amplitude counts, period s, phase rad, slope counts/s)``.
         blur_sigma: Gaussian PSF standard deviation (pixels); 0 = none.
+        max_value: the largest raw value the output word holds (``2**bits - 1``).
     """
 
     offset: np.ndarray
@@ -48,6 +54,7 @@ class Sensor:
     noise_std: float
     drift: tuple[float, float, float, float]
     blur_sigma: float
+    max_value: int
 
 
 def make_sensor(
@@ -56,10 +63,12 @@ def make_sensor(
     ambient: float,
     netd: float,
     blur_sigma: float,
+    response: Response = DEFAULT_RESPONSE,
 ) -> Sensor:
-    """Draw a sequence's fixed pattern and drift; amplitudes scale with NETD (kelvin)."""
+    """Draw a sequence's fixed pattern and drift; amplitudes scale with NETD (kelvin), converted
+    to ``response``'s raw units at ``ambient``."""
     h, w = shape
-    slope = float(response_slope(ambient))
+    slope = float(response_slope(ambient, response))
     offset = rng.normal(0.0, FPN_PIXEL_NETD * netd * slope, (h, w))
     offset += rng.normal(0.0, FPN_COLUMN_NETD * netd * slope, (1, w))
     gain = 1.0 + rng.normal(0.0, FPN_GAIN_STD, (h, w))
@@ -69,7 +78,7 @@ def make_sensor(
         rng.uniform(0.0, 2 * np.pi),
         rng.uniform(-1.0, 1.0) * 0.005 * slope,
     )
-    reference = float(temperature_to_counts(ambient))
+    reference = float(temperature_to_counts(ambient, response))
     return Sensor(
         offset.astype(np.float32),
         gain.astype(np.float32),
@@ -77,6 +86,7 @@ def make_sensor(
         netd * slope,
         drift,
         blur_sigma,
+        response.max_value,
     )
 
 
@@ -91,7 +101,10 @@ def expose(counts: np.ndarray, sensor: Sensor, t: float, rng: np.random.Generato
 
     Order as in the device: optics blur the irradiance (a linear operation, so applying it to
     counts that are affine in radiance is equivalent), the detector adds gain/offset pattern,
-    drift and temporal noise, the ADC rounds and clips to 14 bits.
+    drift and temporal noise, the ADC rounds and clips to the output word (``max_value``; 14
+    bits by default). For the linear TLinear response the blur acts on temperature instead of
+    radiance: a small difference at the edges of hot objects, irrelevant for what it is used for
+    (a camera with other units than training).
     """
     if counts.shape != sensor.offset.shape:
         raise ValueError(f"expose: counts {counts.shape} vs sensor {sensor.offset.shape}")
@@ -103,4 +116,4 @@ def expose(counts: np.ndarray, sensor: Sensor, t: float, rng: np.random.Generato
     ref = np.float32(sensor.reference)
     img = (img - ref) * sensor.gain + ref + sensor.offset + np.float32(drift_at(sensor, t))
     img += rng.normal(0.0, sensor.noise_std, img.shape).astype(np.float32)
-    return np.clip(np.rint(img), 0, RAW_MAX - 1).astype(np.uint16)
+    return np.clip(np.rint(img), 0, sensor.max_value).astype(np.uint16)

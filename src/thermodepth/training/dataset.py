@@ -43,7 +43,7 @@ from thermodepth.data.preprocess import raw_to_input, resize_thermal
 from thermodepth.data.processed import ProcessedSequence, load_sequence
 from thermodepth.mapcache import MappingCache
 from thermodepth.mapping import apply_method
-from thermodepth.params import InputNormalization, LossImageOrder, MappingParams
+from thermodepth.params import InputNormalization, InputUnits, LossImageOrder, MappingParams
 
 # Distinct stream tags so the sampler's and the augmentation's generators never coincide.
 _STREAM_SAMPLER = 1
@@ -165,7 +165,8 @@ class GroupDataset(torch.utils.data.Dataset):
     **Batch schema** (one sample; the default collate adds a leading batch dimension ``B``):
 
     ``"inputs"``  float32 ``[L, 1, h, w]`` — network inputs, ``raw_to_input(raw, model.input_mean,
-                  model.input_std, model.input_normalization)`` of the augmented raw frames,
+                  model.input_std, model.input_normalization, model.input_units)`` of the
+                  augmented raw frames,
                   time order (target in the middle); the same under both
                   ``loss_image_order`` values.
     ``"images"``  float32 ``[L, 1, h, w]`` — loss images, mapped group / 255 in [0, 1]:
@@ -199,6 +200,7 @@ class GroupDataset(torch.utils.data.Dataset):
         input_mean: float,
         input_std: float,
         input_normalization: InputNormalization,
+        input_units: InputUnits,
         seed: int,
         with_depth: bool = False,
         loss_image_order: LossImageOrder = "map_then_augment",
@@ -217,6 +219,7 @@ class GroupDataset(torch.utils.data.Dataset):
         self.input_mean = input_mean
         self.input_std = input_std
         self.input_normalization = input_normalization
+        self.input_units = input_units
         self.seed = seed
         self.with_depth = with_depth
         self.loss_image_order = loss_image_order
@@ -265,7 +268,9 @@ class GroupDataset(torch.utils.data.Dataset):
         window = draw_window(self.rng(epoch, index), aug, src_h, src_w)
         raw_aug = apply_window(raw, window, aug.height, aug.width)  # uint16 [L, h, w]
         # Resize the raw counts, then normalize: the order of predict.prepare_inputs.
-        inputs = raw_to_input(raw_aug, self.input_mean, self.input_std, self.input_normalization)
+        inputs = raw_to_input(
+            raw_aug, self.input_mean, self.input_std, self.input_normalization, self.input_units
+        )
         if self.loss_image_order == "augment_then_map":
             assert self.mapper is not None  # checked in __init__
             images = self.mapper(raw_aug).astype(np.float32) / np.float32(255.0)

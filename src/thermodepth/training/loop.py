@@ -24,6 +24,7 @@ from thermodepth import config, tracking
 from thermodepth.checkpoint import checkpoint_path, load_state_strict, restore_rng, save_checkpoint
 from thermodepth.data.layout import PROC_CAM, PROC_POSES, read_split, split_file
 from thermodepth.data.processed import ProcessedSequence
+from thermodepth.data.units import InputRange, training_input_range
 from thermodepth.fileio import write_json
 from thermodepth.losses import compute_losses, supervised_loss
 from thermodepth.mapcache import MANIFEST, MappingCache, open_cache
@@ -272,10 +273,13 @@ def _save_all(
     st: TrainState,
     improved: dict[str, bool],
     fingerprints: dict[str, str | None],
+    input_range: InputRange,
 ) -> None:
     """best_* first, last.pt last: a kill in between re-runs the epoch and rewrites the same."""
     extra = {
         **fingerprints,
+        # what `infer` checks frames against (thermodepth.data.units.InputCheck)
+        "input_range": input_range.to_dict(),
         "history": {
             "epochs": st.epochs,
             "step_loss": torch.tensor(st.step_loss, dtype=torch.float64),
@@ -316,6 +320,19 @@ def _open_inputs(
                 "has none (a source without GT trains self_supervised)"
             )
     return cache, train_seqs, val_seqs
+
+
+def _input_range(train_seqs: list[ProcessedSequence], params: Params) -> InputRange:
+    """The training input range stored in every checkpoint (a few frames: well under a second;
+    draws no random number, so the training is what it was without it)."""
+    try:
+        return training_input_range(
+            [len(s) for s in train_seqs],
+            lambda s, i: train_seqs[s].read_thermal(i),
+            params.model.input_units,
+        )
+    except ValueError as err:
+        raise StageError(f"{train_seqs[0].path.parent}: {err}") from None
 
 
 def _epoch_record(
@@ -382,6 +399,7 @@ def _train(
     cache, train_seqs, val_seqs = _open_inputs(paths, scene, params)
     fingerprints: dict[str, str | None] = {}
     resume_message, resume_state = "", None
+    input_range = _input_range(train_seqs, params) if main else None
     if main:
         data_hash = data_fingerprint(paths, scene, train_seqs + val_seqs)
         # the run id joins them once the MLflow run is open (None with tracking off)
@@ -407,6 +425,7 @@ def _train(
         params.model.input_mean,
         params.model.input_std,
         params.model.input_normalization,
+        params.model.input_units,
         seed=tp.seed,
         with_depth=tp.mode == "supervised",
         loss_image_order=tp.loss_image_order,
@@ -488,7 +507,8 @@ def _train(
             record = _epoch_record(st.epoch, means, val, baselines)
             st.epochs.append(record)
             st.epoch_seconds.append(time.monotonic() - epoch_started)
-            _save_all(paths, model, optimizer, params, st, improved, fingerprints)
+            assert input_range is not None  # rank 0 (main) only
+            _save_all(paths, model, optimizer, params, st, improved, fingerprints, input_range)
             run.log_metrics({f"val/{k}": float(val[k]) for k in _VAL_KEYS}, step=st.epoch)
             run.log_metrics({f"val/{k}": v for k, v in baselines.items()}, step=st.epoch)
             _log_val_images(run, validator, model, scene, st.epoch)
