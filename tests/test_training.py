@@ -369,6 +369,20 @@ def test_reference_run_outputs(reference: tuple[TrainPaths, dict[str, Any], str]
         _, stored = load_model(paths.checkpoint_dir / f"{name}.pt", torch.device("cpu"))
         assert stored.train.height == 48
     assert load_checkpoint(paths.checkpoint_dir / "best_depth.pt")["optimizer"] is None
+    # the training input range infer checks against (thermodepth.data.units), in every checkpoint:
+    # that of the training split's frames, recomputed here
+    from thermodepth.data.units import InputRange, training_input_range
+
+    train_seqs = ds.processed_sequences(
+        paths.processed_root, open_cache(paths.cache_dir).sequences_in("train")
+    )
+    expected = training_input_range(
+        [len(q) for q in train_seqs], lambda q, i: train_seqs[q].read_thermal(i), "counts14"
+    )
+    assert 7000 < expected.median_low <= expected.median_high < 9500  # fixture counts ~8000
+    for name in ("last", "best_depth", "best_pose"):
+        stored = load_checkpoint(paths.checkpoint_dir / f"{name}.pt")["input_range"]
+        assert InputRange.from_dict(stored, name) == expected
 
 
 @pytest.mark.slow

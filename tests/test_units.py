@@ -9,6 +9,7 @@ import dataclasses
 import re
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -164,7 +165,11 @@ def test_range_check_counts_frames_and_keeps_the_first_warning() -> None:
     check = InputCheck("counts14", "fixed", 0.225, None, INDOOR_RANGE, "ck.pt")
     dark = np.full((8, 8), 4060, dtype=np.uint16)  # the indoor dark test frames: 136 below
     check.frame(dark, "f1")
-    assert check.warning is None and check.out_of_range == 0  # within the tolerance (369)
+    assert check.warning is None and check.out_of_range == 0  # within the tolerance (184)
+    lower = np.full((8, 8), 4196 - 226, dtype=np.uint16)  # lepton14 outdoors: 226-250 below
+    check.frame(lower, "f2")
+    assert check.out_of_range == 1 and check.warning is not None
+    check.warning, check.out_of_range = None, 0
     lepton = _recording(2900, 3300)
     for i, frame in enumerate(lepton):
         check.frame(frame, f"lepton{i}")
@@ -194,6 +199,7 @@ def test_infer_refuses_16bit_centikelvin_with_a_14bit_checkpoint(
     assert re.search(r"values up to 29\d\d\d exceed the 14-bit range of counts14", line)
     assert "model.input_normalization: robust" in line and "model.input_units: centikelvin" in line
     assert not line.endswith("...")  # not cut by stage.MAX_MESSAGE_CHARS
+    assert err.strip().splitlines() == [line]  # refused before the progress bar started
     assert not (tmp_path / "o").exists()
     # declaring the units does not help a fixed checkpoint: counts cannot become kelvin
     code, _, err = _infer(capsys, fixed_ckpt, tlinear, tmp_path, "--input-units", "centikelvin")
@@ -243,6 +249,18 @@ def test_infer_float_kelvin_equals_the_centikelvin_frames(
     assert code == 0, err
     for a in sorted((tmp_path / "a" / "o").glob("*.npy")):
         np.testing.assert_array_equal(np.load(a), np.load(tmp_path / "b" / "o" / a.name))
+    # a folder of float32 TIFFs in °C (a radiometric camera's export): the same depth
+    tiffs = tmp_path / "tiffs"
+    tiffs.mkdir()
+    for i, frame in enumerate(kelvin - 273.15):
+        assert cv2.imwrite(str(tiffs / f"{i + 1}.tiff"), frame.astype(np.float32))
+    out = tmp_path / "t"
+    args = ["--checkpoint", ckpt, "--input", tiffs, "--output", out, "--no-png", "--device", "cpu"]
+    code = main(["infer", *map(str, args), "--input-units", "celsius"])
+    assert code == 0, capsys.readouterr().err
+    for i in (1, 2, 3):
+        got, want = np.load(out / f"{i}.npy"), np.load(tmp_path / "a" / "o" / f"00000{i}.npy")
+        np.testing.assert_array_equal(got, want)
     # float frames without units: refused, naming what to pass
     code, _, err = _infer(capsys, ckpt, kelvin, tmp_path / "c")
     assert code == 1 and "pass --input-units kelvin or celsius" in _errors(err)[0]

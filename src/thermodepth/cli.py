@@ -304,6 +304,11 @@ def run_infer(
         engine.input_range,
         str(checkpoint),
     )
+    # The first frame's units now, before the progress bar and the output: a recording in other
+    # units fails in one line, as an 8-bit one does in open_source.
+    first = next(source.frames(), None)
+    if first is not None:
+        check.convert(first[1], f"{source.path} (frame {first[0]})")
     m = engine.params.mapping
     model_size = (engine.params.train.height, engine.params.train.width)
     summary = InferSummary()

@@ -36,8 +36,9 @@ Example:
     >>> import torch
     >>> from thermodepth.geometry import invert_pose_vec
     >>> from thermodepth.params import ModelParams
-    >>> p = ModelParams("resnet18", pretrained_weights=None, input_normalization="fixed",
-    ...                 input_mean=0.45, input_std=0.225, pose_net="concat_squeeze",
+    >>> p = ModelParams("resnet18", pretrained_weights=None, input_units="counts14",
+    ...                 input_normalization="fixed", input_mean=0.45, input_std=0.225,
+    ...                 pose_net="concat_squeeze",
     ...                 pose_scale=0.01, pose_inputs="both_orders", encoder_bn_updates="once")
     >>> net = DepthPoseNet(p).eval()
     >>> img = torch.zeros(2, 1, 64, 80)

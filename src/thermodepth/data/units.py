@@ -58,10 +58,12 @@ CELSIUS_ZERO_K = 273.15
 RANGE_FRAMES = 64
 RANGE_PERCENTILES = (0.1, 99.9)
 # infer warns when a frame's median lies farther outside the training range than this, in units
-# of the fixed normalization's input (raw levels = this * input_std * full scale: 369 counts14).
-# Measured on the default synthetic data (docs/inference.md): the indoor dark test frames lie
-# 0.02-0.04 below the indoor (lit) training range, a Lepton-3-like recording 0.28 below.
-RANGE_TOLERANCE = 0.1
+# of the fixed normalization's input (raw levels = this * input_std * full scale: 184 counts14).
+# Set from the measurement in docs/inference.md: the default sensor's indoor dark test frames lie
+# 45-137 counts below the indoor (lit) training range (no loss of accuracy: no warning), the
+# lepton14 night frames 226-250 below the outdoor one (AbsRel 0.28 -> 0.52) and its indoor frames
+# ~1000 below (both warned). A heuristic on the level only: another gain at the same level passes.
+RANGE_TOLERANCE = 0.05
 
 
 def full_scale(units: str) -> int:
@@ -239,12 +241,14 @@ class InputCheck:
         Raises ValueError (one line: what is wrong, what to set) for impossible input; keeps the
         first out-of-range warning in :attr:`warning` and counts such frames.
         """
-        frame = self._convert(frame, where)
+        frame = self.convert(frame, where)
         if self.range is not None and self.normalization == "fixed":
             self._check_level(frame, where)
         return frame
 
-    def _convert(self, frame: np.ndarray, where: str) -> np.ndarray:
+    def convert(self, frame: np.ndarray, where: str) -> np.ndarray:
+        """The unit checks of :meth:`frame` alone (no level check, nothing counted): the frame as
+        uint16 raw values, or ValueError."""
         units = self.input_units
         if units in ("kelvin", "celsius"):
             if not np.issubdtype(frame.dtype, np.floating):
