@@ -104,6 +104,7 @@ stages:
         - src/thermodepth/training
         - src/thermodepth/checkpoint.py
         - src/thermodepth/models.py
+        - src/thermodepth/rotation_alignment.py
         - src/thermodepth/losses.py
         - src/thermodepth/geometry.py
         - src/thermodepth/metrics.py
@@ -176,6 +177,7 @@ stages:
         - src/thermodepth/metrics.py
         - src/thermodepth/checkpoint.py
         - src/thermodepth/models.py
+        - src/thermodepth/rotation_alignment.py
         - src/thermodepth/geometry.py
         - src/thermodepth/mapping.py
         - src/thermodepth/tracking.py
@@ -222,6 +224,7 @@ stages:
         - src/thermodepth/metrics.py
         - src/thermodepth/checkpoint.py
         - src/thermodepth/models.py
+        - src/thermodepth/rotation_alignment.py
         - src/thermodepth/geometry.py
         - src/thermodepth/mapping.py
         - src/thermodepth/tracking.py

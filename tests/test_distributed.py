@@ -375,6 +375,9 @@ def test_kill_one_rank_then_rerun_resumes(
         assert torch.equal(resumed["model"][key], value), key
     assert torch.equal(resumed["history"]["step_loss"], reference["history"]["step_loss"])
     assert json.loads(paths.metrics_path.read_text())["global_step"] == 4
+    for name in ("last", "best_depth", "best_pose"):  # the bytes DVC hashes
+        ours, theirs = paths.checkpoint_dir, two_process_run.checkpoint_dir
+        assert (ours / f"{name}.pt").read_bytes() == (theirs / f"{name}.pt").read_bytes(), name
 
 
 # --- batch norm: SyncBatchNorm keeps the checkpoint format and the upstream replay ---------------
@@ -393,8 +396,9 @@ def test_sync_batch_norm_keeps_keys_and_replay() -> None:
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in synced.modules())
     assert synced.state_dict().keys() == plain.state_dict().keys()
     frames = torch.rand(3, 2, 1, 40, 48)
-    out_plain = plain.predict_group(frames[1], [frames[0], frames[2]])
-    out_synced = synced.predict_group(frames[1], [frames[0], frames[2]])
+    K = torch.tensor([[40.0, 0.0, 23.5], [0.0, 40.0, 19.5], [0.0, 0.0, 1.0]]).expand(2, 3, 3)
+    out_plain = plain.predict_group(frames[1], [frames[0], frames[2]], K)
+    out_synced = synced.predict_group(frames[1], [frames[0], frames[2]], K)
     torch.testing.assert_close(out_synced.tgt_disps[0], out_plain.tgt_disps[0], rtol=0, atol=0)
     for key, value in plain.state_dict().items():
         assert torch.equal(synced.state_dict()[key], value), key

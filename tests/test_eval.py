@@ -12,6 +12,7 @@ baseline, which are recomputed independently here.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -485,7 +486,8 @@ def test_consecutive_relative_poses_uses_pose_tgt_ref_order(checkpoints: Path) -
 
     model, params = load_model(checkpoints / "best_pose.pt", torch.device("cpu"))
     raws = np.random.default_rng(2).integers(7000, 9000, size=(4, H, W), dtype=np.uint16)
-    rel = predict.consecutive_relative_poses(model, raws, params, batch_size=2)
+    K = np.array([[60.0, 0.0, (W - 1) / 2], [0.0, 60.0, (H - 1) / 2], [0.0, 0.0, 1.0]])
+    rel = predict.consecutive_relative_poses(model, raws, params, batch_size=2, K=K)
     assert rel.shape == (3, 4, 4)
     x = torch.from_numpy(
         predict.prepare_inputs(
@@ -499,7 +501,10 @@ def test_consecutive_relative_poses_uses_pose_tgt_ref_order(checkpoints: Path) -
         )
     )
     with torch.no_grad():
-        expected = pose_vec2mat(model.pose(x[1:2], x[2:3]))[0].double().numpy()  # tgt 1, ref 2
+        K_t = torch.from_numpy(K).float()[None]
+        expected = (
+            pose_vec2mat(model.pose(x[1:2], x[2:3], K=K_t))[0].double().numpy()
+        )  # tgt 1, ref 2
     np.testing.assert_allclose(rel[1], expected, rtol=1e-4, atol=1e-6)
 
 
@@ -703,7 +708,7 @@ def test_evaluation_runs_with_the_training_thread_count(tmp_path: Path) -> None:
 
     from conftest import tiny_train_params
     from thermodepth.checkpoint import save_checkpoint
-    from thermodepth.evaluation.common import load_evaluated
+    from thermodepth.evaluation.common import Evaluated, load_evaluated
     from thermodepth.models import DepthPoseNet
 
     params = tiny_train_params(batch_size=1, epoch_size=1, num_val_images=0)
@@ -713,8 +718,10 @@ def test_evaluation_runs_with_the_training_thread_count(tmp_path: Path) -> None:
         global_step=1, params=params, metrics={}, best={}, extra={"mlflow_run_id": "abc"},
     )  # fmt: skip
     try:
-        _, _, epoch, run_id = load_evaluated(tmp_path, "best_depth", torch.device("cpu"))
+        _, _, epoch, evaluated = load_evaluated(tmp_path, "best_depth", torch.device("cpu"))
         assert torch.get_num_threads() == 3
     finally:
         torch.set_num_threads(1)
-    assert (epoch, run_id) == (1, "abc")
+    # a checkpoint of an older version still names its run (mlflow_run_id): kept as a fallback
+    sha = hashlib.sha256((tmp_path / "best_depth.pt").read_bytes()).hexdigest()
+    assert (epoch, evaluated) == (1, Evaluated("best_depth", sha, "abc"))

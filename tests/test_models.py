@@ -47,6 +47,7 @@ def model_params(
         pose_net=pose_net,  # type: ignore[arg-type]
         pose_scale=pose_scale,
         pose_inputs=pose_inputs,  # type: ignore[arg-type]
+        pose_prior="none",
         encoder_bn_updates=encoder_bn_updates,  # type: ignore[arg-type]
     )
 
@@ -395,7 +396,10 @@ def _params(**model: Any) -> Params:
     base = load_params(ROOT / "params.yaml")
     return dataclasses.replace(
         base,
-        model=dataclasses.replace(base.model, pretrained_weights=None, **model),
+        # pose_prior none: these tests check the network's own pose (prior: test_rotation_alignment)
+        model=dataclasses.replace(
+            base.model, pretrained_weights=None, **{"pose_prior": "none", **model}
+        ),
         train=dataclasses.replace(base.train, height=64, width=80),
     )
 

@@ -50,7 +50,9 @@ def _sequence_pose(
 ) -> tuple[dict[str, Any], TrajectoryPanel]:
     """Snippet ATE/RE (ours and the baselines') and full-trajectory errors of one sequence."""
     raws = seq.thermal_stack()
-    relative = consecutive_relative_poses(model, raws, model_params, batch_size, progress=True)
+    relative = consecutive_relative_poses(
+        model, raws, model_params, batch_size, progress=True, K=seq.K
+    )
     ours = snippet_summary(snippet_pairs(seq.poses, relative, snippet))
     baselines = {
         name: snippet_summary(
@@ -146,7 +148,7 @@ def evaluate_pose(
         return _skipped(scene, f"no test_{scene} sequence with GT poses", without_gt, metrics_path)
     snippet = params.eval.pose_snippet
     device = resolve_device(params.eval.device)
-    model, model_params, epoch, train_run = load_evaluated(
+    model, model_params, epoch, evaluated = load_evaluated(
         checkpoint_dir, params.eval.pose_checkpoint, device
     )
     train_seqs = load_split(root, "train", scene)
@@ -196,5 +198,8 @@ def evaluate_pose(
         if k != "label"
     }
     files = [Path(metrics_path), figure]
-    tracking.log_eval_run(scene, "eval_pose", run_params(params, out), flat, files, train_run)
+    tracking.log_eval_run(
+        scene, "eval_pose", run_params(params, out), flat, files,
+        evaluated.name, evaluated.sha256, evaluated.stored_run_id,
+    )  # fmt: skip
     return out
