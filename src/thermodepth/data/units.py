@@ -61,7 +61,7 @@ RANGE_PERCENTILES = (0.1, 99.9)
 # of the fixed normalization's input (raw levels = this * input_std * full scale: 184 counts14).
 # Set from the measurement in docs/inference.md: the default sensor's indoor dark test frames lie
 # 45-137 counts below the indoor (lit) training range (no loss of accuracy: no warning), the
-# lepton14 night frames 226-250 below the outdoor one (AbsRel 0.28 -> 0.52) and its indoor frames
+# lepton14 night frames 226-250 below the outdoor one (AbsRel 0.30 -> 0.58) and its indoor frames
 # ~1000 below (both warned). A heuristic on the level only: another gain at the same level passes.
 RANGE_TOLERANCE = 0.05
 
