@@ -36,6 +36,7 @@ stages:
       - synth.num_val_sequences
       - synth.netd
       - synth.blur_sigma
+      - synth.sensor
       - synth.depth_range
     outs:
       - data/raw/synthetic
@@ -321,6 +322,7 @@ stages:
       - synth.num_val_sequences
       - synth.netd
       - synth.blur_sigma
+      - synth.sensor
       - synth.depth_range
     plots:
       - docs/figures/synth_overview.png:
@@ -364,6 +366,7 @@ stages:
       - synth.num_val_sequences
       - synth.netd
       - synth.blur_sigma
+      - synth.sensor
       - synth.depth_range
       - mapping.n_bins
       - mapping.clip_limit

@@ -161,6 +161,7 @@ def _dataset(data: tuple[Path, Path], params: Params, **kw: Any) -> ds.GroupData
         params.model.input_mean,
         params.model.input_std,
         params.model.input_normalization,
+        params.model.input_units,
         seed=7,
         **kw,
     )
@@ -183,7 +184,7 @@ def test_sample_schema_and_unaugmented_content(
     m = tiny_params.model
     np.testing.assert_allclose(
         sample["inputs"][:, 0].numpy(),
-        raw_to_input(raw, m.input_mean, m.input_std, m.input_normalization),
+        raw_to_input(raw, m.input_mean, m.input_std, m.input_normalization, m.input_units),
         rtol=1e-6,
     )
     np.testing.assert_allclose(
@@ -306,7 +307,7 @@ def test_augment_then_map_maps_the_augmented_raw_group(
         np.testing.assert_array_equal(s["images"][:, 0].numpy(), expected.astype(np.float32))
         np.testing.assert_array_equal(
             s["inputs"][:, 0].numpy(),
-            raw_to_input(raw_aug, m.input_mean, m.input_std, m.input_normalization),
+            raw_to_input(raw_aug, m.input_mean, m.input_std, m.input_normalization, m.input_units),
         )
         flips.add(win.flip)
     assert flips == {False, True}
@@ -372,6 +373,20 @@ def test_reference_run_outputs(reference: tuple[TrainPaths, dict[str, Any], str]
         _, stored = load_model(paths.checkpoint_dir / f"{name}.pt", torch.device("cpu"))
         assert stored.train.height == 48
     assert load_checkpoint(paths.checkpoint_dir / "best_depth.pt")["optimizer"] is None
+    # the training input range infer checks against (thermodepth.data.units), in every checkpoint:
+    # that of the training split's frames, recomputed here
+    from thermodepth.data.units import InputRange, training_input_range
+
+    train_seqs = ds.processed_sequences(
+        paths.processed_root, open_cache(paths.cache_dir).sequences_in("train")
+    )
+    expected = training_input_range(
+        [len(q) for q in train_seqs], lambda q, i: train_seqs[q].read_thermal(i), "counts14"
+    )
+    assert 7000 < expected.median_low <= expected.median_high < 9500  # fixture counts ~8000
+    for name in ("last", "best_depth", "best_pose"):
+        stored = load_checkpoint(paths.checkpoint_dir / f"{name}.pt")["input_range"]
+        assert InputRange.from_dict(stored, name) == expected
 
 
 @pytest.mark.slow
