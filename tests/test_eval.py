@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import torch
 
-from thermodepth import predict
+from thermodepth import geometry, predict
 from thermodepth.checkpoint import load_checkpoint, save_checkpoint
 from thermodepth.data.processed import load_sequence
 from thermodepth.evaluation import depth as eval_depth
@@ -379,8 +379,40 @@ def test_constant_velocity_is_exact_on_constant_motion(
         assert velocity["re_mean"] == pytest.approx(0.0, abs=1e-7)
         assert static["ate_mean"] > 0.1 and static["re_mean"] > 0.05
         assert res["ate_mean"] == pytest.approx(static["ate_mean"])  # ours is static here
+        aligned = res["baselines"]["alignment_cv"]  # random frames: only its shape is known
+        assert aligned["n_snippets"] == 5 and math.isfinite(aligned["ate_mean"])
     saved = json.loads((tmp_path / "p.json").read_text())
     assert saved["sequences"]["indoor_robust_dark"]["baselines"]["static"]["ate_mean"] > 0.1
+
+
+def test_alignment_baseline_recovers_the_rotation_and_keeps_the_given_translation() -> None:
+    # frames of one textured scene seen under yaw k*a (pure rotation, a constant-depth warp by
+    # thermodepth.geometry, independent of the alignment), at 2x the model's resolution
+    params = tiny_params()
+    h, w, a = 2 * H, 2 * W, 0.02
+    focal = 1.3 * w
+    K = np.array([[focal, 0.0, (w - 1) / 2], [0.0, focal, (h - 1) / 2], [0.0, 0.0, 1.0]])
+    g = torch.Generator().manual_seed(3)
+    coarse = torch.randn(1, 1, h // 8, w // 8, generator=g)
+    base = torch.nn.functional.interpolate(coarse, size=(h, w), mode="bicubic")
+    views = []
+    for k in range(5):
+        T = torch.eye(4)[None]
+        T[0, :3, :3] = torch.from_numpy(_rot_y(k * a)).float()  # base_R_k
+        depth = torch.full((1, 1, h, w), 3.0)
+        Kt = torch.from_numpy(K).float()[None]
+        view, _ = geometry.inverse_warp(base, depth, T, Kt, padding_mode="border")
+        views.append(view[0, 0].numpy())
+    raws = np.clip(np.stack(views) * 400 + 8000, 0, 2**14 - 1).astype(np.uint16)
+    t = np.array([0.01, -0.02, 0.3])
+    rel = eval_pose.alignment_relative_poses(raws, params, K, t, batch_size=2)
+    assert rel.shape == (4, 4, 4)
+    np.testing.assert_allclose(rel[:, :3, 3], np.tile(t, (4, 1)))
+    np.testing.assert_allclose(rel[:, 3], np.tile([0.0, 0.0, 0.0, 1.0], (4, 1)))
+    # (k+1)_R_k = inv(base_R_(k+1)) base_R_k: yaw -a each step
+    np.testing.assert_allclose(rel[:, :3, :3], np.tile(_rot_y(-a), (4, 1, 1)), atol=2e-3)
+    with pytest.raises(ValueError, match="translation"):
+        eval_pose.alignment_relative_poses(raws, params, K, t[:2])
 
 
 def test_real_network_pose_and_report(real_run: Path) -> None:

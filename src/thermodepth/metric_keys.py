@@ -26,4 +26,12 @@ STATIC = "static"
 CONSTANT_VELOCITY = "constant_velocity"
 """Pose baseline: every step the training split's mean consecutive-frame motion."""
 POSE_BASELINES: tuple[str, ...] = (STATIC, CONSTANT_VELOCITY)
-"""The pose baselines (``sequences.<seq>.baselines.<name>``), in report order."""
+"""The image-free pose baselines, scored by training validation and ``eval_pose`` alike."""
+ALIGNMENT_CV = "alignment_cv"
+"""Pose baseline of ``eval_pose`` only: the rotation estimated by image alignment
+(:func:`thermodepth.rotation_alignment.estimate_rotation`, on the frames as the model sees them)
+with the constant-velocity step's translation; what ``model.pose_prior:
+rotation_from_alignment`` gives with a pose network that learned only the mean translation."""
+EVAL_POSE_BASELINES: tuple[str, ...] = (*POSE_BASELINES, ALIGNMENT_CV)
+"""The pose baselines of ``metrics/pose_<scene>.json`` (``sequences.<seq>.baselines.<name>``),
+in report order."""

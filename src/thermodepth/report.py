@@ -17,13 +17,14 @@ from typing import Any
 
 from thermodepth.fileio import write_text
 from thermodepth.metric_keys import (
+    ALIGNMENT_CV,
     CONSTANT,
     CONSTANT_VELOCITY,
     DEPTH_BASELINES,
     DEPTH_METRIC_KEYS,
+    EVAL_POSE_BASELINES,
     LAYOUT,
     OURS,
-    POSE_BASELINES,
     STATIC,
 )
 from thermodepth.vivid import PAPER_DEPTH, PAPER_POSE, POSE_SEQUENCES, depth_groups
@@ -33,6 +34,7 @@ BASELINE_LABELS: dict[str, str] = {
     CONSTANT: "Constant depth (median-scaled)",
     STATIC: "Static camera (identity)",
     CONSTANT_VELOCITY: "Constant velocity (train mean step)",
+    ALIGNMENT_CV: "Alignment rotation + train mean translation",
 }
 PAPER_LABEL = "*Paper: Ours (real ViViD)*"
 
@@ -129,7 +131,7 @@ def _pose_table(data: dict[str, Any]) -> list[str]:
         for k in seqs
     ]
     rows = [f"| {scene} | {PAPER_LABEL} | " + " | ".join(paper) + " |"]
-    for base in POSE_BASELINES:
+    for base in EVAL_POSE_BASELINES:
         if all(base in s.get("baselines", {}) for s in seqs.values()):
             cells = [_pose_cells(s["baselines"][base]) for s in seqs.values()]
             rows.append(f"| {scene} | {BASELINE_LABELS[base]} | " + " | ".join(cells) + " |")
@@ -153,8 +155,9 @@ def _pose_table(data: dict[str, Any]) -> list[str]:
 
 
 def _pose_verdicts(seqs: dict[str, Any]) -> list[str]:
-    """One line per sequence: ours against the static camera (ATE and RE) and constant velocity
-    (ATE, as training validation's ``beats_constant_velocity_ate``; RE shown)."""
+    """One line per sequence: ours against the static camera (ATE and RE), constant velocity
+    (ATE, as training validation's ``beats_constant_velocity_ate``; RE shown) and, where the
+    metrics have it, the alignment rotation with the mean translation (ATE)."""
     lines = []
     for s in seqs.values():
         base = s.get("baselines", {})
@@ -162,7 +165,10 @@ def _pose_verdicts(seqs: dict[str, Any]) -> list[str]:
         for name, label, need_re in (
             (STATIC, "static", True),
             (CONSTANT_VELOCITY, "constant velocity", False),
+            (ALIGNMENT_CV, "alignment + mean translation", False),
         ):
+            if name not in base and name == ALIGNMENT_CV:
+                continue  # metrics written before the baseline existed
             if name not in base:
                 parts.append(f"{label}: not in the metrics file")
                 continue
@@ -242,7 +248,11 @@ def render_report(
         "mean ± std over all snippets of a sequence (stride 1). Baselines on the same snippets: "
         "*Static camera* (identity relative poses) and *Constant velocity* (every step the "
         "training split's mean consecutive-frame motion: chordal mean rotation, mean "
-        "translation). The fitted ATE scale may be negative, so a trajectory predicted backwards "
+        "translation), and *Alignment rotation + train mean translation* (the rotation that "
+        "`model.pose_prior: rotation_from_alignment` uses, estimated by image alignment of the "
+        "frames, with the constant-velocity translation: a pose network whose translation beats "
+        "it has learned more than the mean step). "
+        "The fitted ATE scale may be negative, so a trajectory predicted backwards "
         "scores a small ATE: only RE, and the share of snippets with a negative scale (below "
         "each table), see the direction. Below each table: the full trajectory integrated from "
         "consecutive relative poses, RMSE after scale and after Umeyama Sim(3) alignment, and "

@@ -15,16 +15,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from thermodepth import tracking
+from thermodepth.camera import scale_intrinsics
 from thermodepth.config import flatten
 from thermodepth.data.layout import read_split
 from thermodepth.data.processed import ProcessedSequence, load_sequence, load_split
 from thermodepth.data.splits import known_sequence
 from thermodepth.evaluation.common import load_evaluated, method_info, run_params
 from thermodepth.fileio import write_json
-from thermodepth.metric_keys import CONSTANT_VELOCITY
+from thermodepth.metric_keys import ALIGNMENT_CV, CONSTANT_VELOCITY
 from thermodepth.metrics import align_trajectory, rotation_angle, snippet_summary
 from thermodepth.params import Params
 from thermodepth.predict import (
@@ -33,11 +35,65 @@ from thermodepth.predict import (
     constant_relative_poses,
     pose_baseline_steps,
     poses_relative_to_first,
+    prepare_inputs,
     resolve_device,
     snippet_pairs,
 )
+from thermodepth.rotation_alignment import estimate_rotation
 from thermodepth.vivid import POSE_LABELS, POSE_SEQUENCES
 from thermodepth.viz import TrajectoryPanel, save_trajectory_figure
+
+
+@torch.no_grad()
+def alignment_relative_poses(
+    raws: np.ndarray,
+    params: Params,
+    K: np.ndarray,
+    translation: np.ndarray,
+    batch_size: int = 8,
+) -> np.ndarray:
+    """The ``alignment_cv`` baseline: ``(i+1)_T_i = [R_est | translation]`` for consecutive frames.
+
+    ``R_est`` is :func:`~thermodepth.rotation_alignment.estimate_rotation` of the frames as the
+    model sees them (:func:`~thermodepth.predict.prepare_inputs` at ``train.height × width`` with
+    the checkpoint's input normalization, ``K`` scaled to that size): the rotation that
+    ``model.pose_prior: rotation_from_alignment`` composes with the network's translation. With
+    the training split's mean translation instead, the baseline says what the pose network's
+    translation adds beyond a constant step.
+
+    Args:
+        raws: ``[N, H, W]`` uint16 raw frames in time order, ``N >= 2``.
+        params: the checkpoint's params (resolution, input normalization and units).
+        K: ``[3, 3]`` intrinsics at ``H × W``.
+        translation: ``[3]`` translation of every step (``(i+1)_t_i``, metres).
+
+    Returns:
+        float64 ``[N − 1, 4, 4]``.
+    """
+    if len(raws) < 2:
+        raise ValueError(f"alignment_relative_poses: need >= 2 frames, got {len(raws)}")
+    translation = np.asarray(translation, dtype=np.float64)
+    if translation.shape != (3,):
+        raise ValueError(f"alignment_relative_poses: translation [3], got {translation.shape}")
+    size = (params.train.height, params.train.width)
+    K_model = torch.from_numpy(scale_intrinsics(K, raws.shape[1:], size)).float()
+    rotations = []
+    for start in range(0, len(raws) - 1, batch_size):
+        chunk = prepare_inputs(
+            raws[start : start + batch_size + 1],
+            *size,
+            params.model.input_mean,
+            params.model.input_std,
+            params.model.input_normalization,
+            params.model.input_units,
+        )
+        imgs = torch.from_numpy(chunk)
+        pairs_K = K_model.expand(len(imgs) - 1, 3, 3)
+        rotations.append(estimate_rotation(imgs[:-1], imgs[1:], pairs_K).double().numpy())
+    out = np.tile(np.eye(4), (len(raws) - 1, 1, 1))
+    out[:, :3, :3] = np.concatenate(rotations)
+    out[:, :3, 3] = translation
+    return out
 
 
 def _sequence_pose(
@@ -60,6 +116,10 @@ def _sequence_pose(
         )
         for name, step in baseline_steps.items()
     }
+    aligned = alignment_relative_poses(
+        raws, model_params, seq.K, baseline_steps[CONSTANT_VELOCITY][:3, 3], batch_size
+    )
+    baselines[ALIGNMENT_CV] = snippet_summary(snippet_pairs(seq.poses, aligned, snippet))
     gt_xyz = poses_relative_to_first(seq.poses)[:, :, 3]
     pred_xyz = chain_relative_poses(relative)[:, :3, 3]
     aligned_scale, rmse_scale = align_trajectory(gt_xyz, pred_xyz, "scale")
@@ -114,7 +174,8 @@ def evaluate_pose(
                                  "negative_scale_fraction",
                                  "baselines": {"static": {n_snippets, ate_mean, ..., re_mean,
                                                           ...},
-                                               "constant_velocity": {...}},
+                                               "constant_velocity": {...},
+                                               "alignment_cv": {...}},
                                  "trajectory_rmse_scale", "trajectory_rmse_sim3",
                                  "trajectory_length"}}}
 
