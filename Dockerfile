@@ -57,8 +57,11 @@ WORKDIR /build
 COPY requirements.lock requirements-runtime.in ./
 # torch alone from its index, then the runtime set at the lock's versions (-c); nothing outside
 # the lock may come in. --no-compile: no .pyc files (378 MB of the full venv); Python compiles
-# on import instead. Removed after the install: torch's C++ headers (62 MB, for building C++
-# extensions, which thermodepth does not) and pandas' own test suite (18 MB).
+# on import instead. Removed after the install, none of it imported by thermodepth or by the
+# packages at run time: torch's C++ headers (62 MB, for building C++ extensions), its C++ test
+# binaries (torch/test 84 MB; torch/bin but torch_shm_manager, 50 MB: protoc and more tests; the
+# two *_test.so libraries), onnx's backend test data (17 MB) and every package's own test suite
+# (`tests` directories: pandas 46 MB, numpy, scipy, sympy, matplotlib ...).
 # (DL3013: the pins are the lock's, read from it.)
 # hadolint ignore=DL3013
 RUN opts=(--no-compile); \
@@ -74,8 +77,12 @@ RUN opts=(--no-compile); \
     && grep -v '^#' requirements.lock | sort | comm -23 /tmp/installed.txt - >/tmp/outside.txt \
     && { [[ ! -s /tmp/outside.txt ]] || { echo "not in requirements.lock:"; cat /tmp/outside.txt; exit 1; }; } \
     && site=/opt/venv/lib/python3.11/site-packages \
-    && rm -rf "$site/torch/include" "$site/pandas/tests" \
-    && python -c "import torch; assert not torch.cuda.is_available()"
+    && rm -rf "$site/torch/include" "$site/torch/test" "$site/onnx/backend/test" \
+        "$site/torch/lib/libtorchbind_test.so" "$site/torch/lib/libjitbackend_test.so" \
+    && find "$site/torch/bin" -mindepth 1 -not -name torch_shm_manager -delete \
+    && find "$site" -depth -type d -name tests -exec rm -rf {} + \
+    && python -c "import torch; assert not torch.cuda.is_available()" \
+    && python -c "import cv2, matplotlib, mlflow, numpy, onnx, onnxruntime, pandas, scipy, sympy"
 
 FROM deps AS builder
 COPY pyproject.toml README.md ./
