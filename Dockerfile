@@ -61,7 +61,7 @@ COPY requirements.lock requirements-runtime.in ./
 # packages at run time: torch's C++ headers (62 MB, for building C++ extensions), its C++ test
 # binaries (torch/test 84 MB; torch/bin but torch_shm_manager, 50 MB: protoc and more tests; the
 # two *_test.so libraries), onnx's backend test data (17 MB) and every package's own test suite
-# (`tests` directories: pandas 46 MB, numpy, scipy, sympy, matplotlib ...).
+# (`tests` directories: pandas 46 MB, numpy, sympy, matplotlib ...).
 # (DL3013: the pins are the lock's, read from it.)
 # hadolint ignore=DL3013
 RUN opts=(--no-compile); \
@@ -82,7 +82,7 @@ RUN opts=(--no-compile); \
     && find "$site/torch/bin" -mindepth 1 -not -name torch_shm_manager -delete \
     && find "$site" -depth -type d -name tests -exec rm -rf {} + \
     && python -c "import torch; assert not torch.cuda.is_available()" \
-    && python -c "import cv2, matplotlib, mlflow, numpy, onnx, onnxruntime, pandas, scipy, sympy"
+    && python -c "import cv2, dvc, matplotlib, mlflow, numpy, onnx, onnxruntime, pandas, sympy"
 
 FROM deps AS builder
 COPY pyproject.toml README.md ./
