@@ -15,13 +15,15 @@ ARG BASE_IMAGE=debian:bookworm-slim@sha256:99c0b25c46d0214d5a2091092e7908907dcae
 FROM ${BASE_IMAGE} AS base
 SHELL ["/bin/bash", "-o", "pipefail", "-c"]
 # Debian's python3 is 3.11 (pyproject: >=3.11,<3.12). git: DVC and the commit tag of a mounted
-# clone. Versions pinned to bookworm's (apt-cache policy).
+# clone. Versions pinned to bookworm's (apt-cache policy). Message translations, man pages and
+# package docs removed (33 MB; nothing here reads them).
 RUN apt-get update \
     && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
         python3=3.11.2-1+b1 \
         git=1:2.39.5-0+deb12u3 \
     && apt-get clean \
     && rm -rf /var/lib/apt/lists/* /var/cache/apt/*.bin \
+        /usr/share/locale/* /usr/share/man/* /usr/share/doc/* \
     && useradd --create-home --uid 1000 --shell /bin/bash thermo \
     && install -d -o thermo -g thermo /app \
     && git config --system --add safe.directory '*'
