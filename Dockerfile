@@ -16,14 +16,15 @@ FROM ${BASE_IMAGE} AS base
 SHELL ["/bin/bash", "-o", "pipefail", "-c"]
 # Debian's python3 is 3.11 (pyproject: >=3.11,<3.12). git: DVC and the commit tag of a mounted
 # clone. Versions pinned to bookworm's (apt-cache policy). Message translations, man pages and
-# package docs removed (33 MB; nothing here reads them).
+# package docs but their copyright files removed (~35 MB; nothing here reads them).
 RUN apt-get update \
     && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
         python3=3.11.2-1+b1 \
         git=1:2.39.5-0+deb12u3 \
     && apt-get clean \
     && rm -rf /var/lib/apt/lists/* /var/cache/apt/*.bin \
-        /usr/share/locale/* /usr/share/man/* /usr/share/doc/* \
+        /usr/share/locale/* /usr/share/man/* \
+    && find /usr/share/doc -type f ! -name copyright -delete \
     && useradd --create-home --uid 1000 --shell /bin/bash thermo \
     && install -d -o thermo -g thermo /app \
     && git config --system --add safe.directory '*'
