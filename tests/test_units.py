@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import re
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -267,3 +268,46 @@ def test_infer_float_kelvin_equals_the_centikelvin_frames(
     # uint16 frames declared as float temperatures: refused
     code, _, err = _infer(capsys, ckpt, ck, tmp_path / "d", "--input-units", "celsius")
     assert code == 1 and "means float temperatures" in _errors(err)[0]
+
+
+# --- the MLflow pyfunc model: the same checks as infer --------------------------------------
+
+
+def _pyfunc(ckpt: Path) -> Any:  # serving imports mlflow: imported here only
+    from types import SimpleNamespace
+
+    from thermodepth.serving import CHECKPOINT_ARTIFACT, DepthModel
+
+    model = DepthModel()
+    model.load_context(SimpleNamespace(artifacts={CHECKPOINT_ARTIFACT: str(ckpt)}))
+    return model
+
+
+def test_pyfunc_model_refuses_and_warns_as_infer_does(
+    fixed_ckpt: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    from thermodepth.checkpoint import load_model
+    from thermodepth.predict import predict_depth
+
+    model = _pyfunc(fixed_ckpt)
+    with pytest.raises(ValueError, match=r"values up to 29\d\d\d exceed the 14-bit range") as err:
+        model.predict(None, _recording(27000, 30000))
+    assert "model.input_units: centikelvin" in str(err.value) and "\n" not in str(err.value)
+    # a JSON request's int64 values: cast losslessly, then checked the same way
+    with pytest.raises(ValueError, match="exceed the 14-bit range"):
+        model.predict(None, _recording(27000, 30000).astype(np.int64))
+    with pytest.raises(ValueError, match=r"expected frames \[N, H, W\]"):
+        model.predict(None, np.zeros((1, 2, H, W), dtype=np.uint16))
+    # a Lepton-like level: depth, and one warning per loaded model
+    lepton = _recording(2900, 3300)
+    with caplog.at_level("WARNING", logger="thermodepth.serving"):
+        depth = model.predict(None, lepton)
+        model.predict(None, lepton)
+    (record,) = caplog.records
+    assert "below the training input range 4196-10077" in record.getMessage()
+    net, params = load_model(fixed_ckpt, torch.device("cpu"))
+    np.testing.assert_array_equal(depth, predict_depth(net, lepton, params, 8))
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="thermodepth.serving"):
+        _pyfunc(fixed_ckpt).predict(None, _recording(4200, 9000))
+    assert caplog.records == []
