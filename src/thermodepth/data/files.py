@@ -72,6 +72,14 @@ def _decode_png(path: Path, what: str) -> np.ndarray:
     return image
 
 
+def _one_channel(image: np.ndarray, path: Path, need: str) -> np.ndarray:
+    """A decoded ``[H, W]`` or ``[H, W, 1]`` frame as ``[H, W]``; more channels: ValueError
+    naming ``path``, the channel count and dtype, then ``need`` (what the reader wants)."""
+    if image.ndim == 3 and image.shape[2] > 1:
+        raise ValueError(f"{path}: {image.shape[2]}-channel {image.dtype} image; {need}")
+    return image[:, :, 0] if image.ndim == 3 else image
+
+
 def read_thermal_png(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
     """Read a raw thermal frame: a one-channel 16-bit PNG → uint16 ``[H, W]``.
 
@@ -84,14 +92,12 @@ def read_thermal_png(path: str | Path, shape: tuple[int, int] | None = None) -> 
             normalized/colour-mapped frame: the method needs the raw 16-bit counts); wrong shape.
     """
     path = Path(path)
-    image = _decode_png(path, "thermal frame")
-    if image.ndim == 3 and image.shape[2] > 1:
-        raise ValueError(
-            f"{path}: {image.shape[2]}-channel {image.dtype} image; this looks like a normalized "
-            "or colour-mapped frame, but the method needs raw one-channel 16-bit thermal counts"
-        )
-    if image.ndim == 3:
-        image = image[:, :, 0]
+    image = _one_channel(
+        _decode_png(path, "thermal frame"),
+        path,
+        "this looks like a normalized or colour-mapped frame, but the method needs raw "
+        "one-channel 16-bit thermal counts",
+    )
     if image.dtype != np.uint16:
         raise ValueError(
             f"{path}: {image.dtype} image ({8 * image.dtype.itemsize}-bit); this looks like a "
@@ -120,13 +126,7 @@ def read_thermal_tiff(path: str | Path) -> np.ndarray:
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise ValueError(f"{path}: not a readable TIFF (corrupt thermal frame)")
-    if image.ndim == 3 and image.shape[2] > 1:
-        raise ValueError(
-            f"{path}: {image.shape[2]}-channel {image.dtype} image; the method needs one-channel "
-            "raw values or temperatures"
-        )
-    if image.ndim == 3:
-        image = image[:, :, 0]
+    image = _one_channel(image, path, "the method needs one-channel raw values or temperatures")
     if image.dtype not in (np.uint16, np.float32, np.float64):
         raise ValueError(
             f"{path}: {image.dtype} TIFF; expected raw 16-bit values or float temperatures "
