@@ -18,6 +18,7 @@ predict for every pair, :func:`constant_relative_poses` repeats it along a seque
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -142,6 +143,35 @@ def _to_homogeneous(poses: np.ndarray) -> np.ndarray:
     return out
 
 
+def consecutive_input_chunks(
+    raws: np.ndarray, params: Params, batch_size: int, progress: bool = False
+) -> Iterator[np.ndarray]:
+    """Network inputs of a sequence's frames in overlapping chunks for consecutive pairs.
+
+    Chunk ``k`` holds frames ``k·batch_size … (k+1)·batch_size`` (``batch_size + 1`` frames, the
+    last chunk fewer), so its pairs ``(chunk[:-1], chunk[1:])`` are ``batch_size`` consecutive
+    pairs and the chunks together give every pair ``(i, i+1)`` once, in order.
+
+    Args:
+        raws: ``[N, H, W]`` uint16 raw frames in time order.
+        params: the model's params (``train.height/width``, ``model.input_*``).
+
+    Yields:
+        float32 ``[n, 1, train.height, train.width]`` (:func:`prepare_inputs`).
+    """
+    starts = range(0, len(raws) - 1, batch_size)
+    for start in tqdm(starts, desc="pose", unit="batch", disable=not progress, leave=False):
+        yield prepare_inputs(
+            raws[start : start + batch_size + 1],
+            params.train.height,
+            params.train.width,
+            params.model.input_mean,
+            params.model.input_std,
+            params.model.input_normalization,
+            params.model.input_units,
+        )
+
+
 @torch.no_grad()
 def consecutive_relative_poses(
     model: DepthPoseNet,
@@ -175,17 +205,7 @@ def consecutive_relative_poses(
         size = (params.train.height, params.train.width)
         K_model = torch.from_numpy(scale_intrinsics(K, raws.shape[1:], size)).float().to(device)
     mats = []
-    starts = range(0, len(raws) - 1, batch_size)
-    for start in tqdm(starts, desc="pose", unit="batch", disable=not progress, leave=False):
-        chunk = prepare_inputs(
-            raws[start : start + batch_size + 1],
-            params.train.height,
-            params.train.width,
-            params.model.input_mean,
-            params.model.input_std,
-            params.model.input_normalization,
-            params.model.input_units,
-        )
+    for chunk in consecutive_input_chunks(raws, params, batch_size, progress):
         imgs = torch.from_numpy(chunk).to(device)
         tgt_feats = ref_feats = None
         if model.shares_encoder:

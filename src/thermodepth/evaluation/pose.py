@@ -31,11 +31,11 @@ from thermodepth.metrics import align_trajectory, rotation_angle, snippet_summar
 from thermodepth.params import Params
 from thermodepth.predict import (
     chain_relative_poses,
+    consecutive_input_chunks,
     consecutive_relative_poses,
     constant_relative_poses,
     pose_baseline_steps,
     poses_relative_to_first,
-    prepare_inputs,
     resolve_device,
     snippet_pairs,
 )
@@ -55,8 +55,8 @@ def alignment_relative_poses(
     """The ``alignment_cv`` baseline: ``(i+1)_T_i = [R_est | translation]`` for consecutive frames.
 
     ``R_est`` is :func:`~thermodepth.rotation_alignment.estimate_rotation` of the frames as the
-    model sees them (:func:`~thermodepth.predict.prepare_inputs` at ``train.height × width`` with
-    the checkpoint's input normalization, ``K`` scaled to that size): the rotation that
+    model sees them (:func:`~thermodepth.predict.consecutive_input_chunks` at ``train.height ×
+    width`` with the checkpoint's input normalization, ``K`` scaled to that size): the rotation that
     ``model.pose_prior: rotation_from_alignment`` composes with the network's translation. With
     the training split's mean translation instead, the baseline says what the pose network's
     translation adds beyond a constant step.
@@ -78,15 +78,7 @@ def alignment_relative_poses(
     size = (params.train.height, params.train.width)
     K_model = torch.from_numpy(scale_intrinsics(K, raws.shape[1:], size)).float()
     rotations = []
-    for start in range(0, len(raws) - 1, batch_size):
-        chunk = prepare_inputs(
-            raws[start : start + batch_size + 1],
-            *size,
-            params.model.input_mean,
-            params.model.input_std,
-            params.model.input_normalization,
-            params.model.input_units,
-        )
+    for chunk in consecutive_input_chunks(raws, params, batch_size):
         imgs = torch.from_numpy(chunk)
         pairs_K = K_model.expand(len(imgs) - 1, 3, 3)
         rotations.append(estimate_rotation(imgs[:-1], imgs[1:], pairs_K).double().numpy())
