@@ -84,8 +84,9 @@ loss:                       # self-supervised loss, Eq. (3)-(9)
   lambda_sm: 0.01           # smoothness weight (official scripts: 0.01, the default here; paper text: 0.1)
   with_ssim: true           # SSIM term in L_pe
   with_mask: true           # M_gp = 1 - G_diff weighting
-  with_auto_mask: false     # M_sp static-pixel mask (Eq. 8; upstream: on). Off by default: with it the translation settles with
-                            #   either sign (outdoors 100 % reversed), docs/training.md "The static-pixel mask decides the sign"
+  with_auto_mask: true      # M_sp static-pixel mask (Eq. 8; upstream: on). Off from session 5 to 7 (with the pose network's own
+                            #   rotation it let the translation settle with either sign); with rotation_from_alignment it no longer
+                            #   hurts (seeds 0-2), docs/training.md "The static-pixel mask with the rotation prior"
   num_scales: 1             # decoder scales used in the loss (upstream: 1)
   padding_mode: zeros       # grid_sample padding for warping: zeros | border
   mean_over: masked_points   # denominator of L_rec, L_gc: valid_points = |V_p| (Eq. 7, 9) | masked_points = |V_p & M_sp| (upstream code)
