@@ -73,7 +73,12 @@ model:                      # depth and pose networks (docs/upstream.md: pose ne
                             #   and a residual rotation | rotation_from_alignment = the rotation is the estimate's alone, the network
                             #   predicts the translation (default since session 6: val RE 8x below the static camera's indoors, where the
                             #   pose network alone learned no rotation; thermodepth.rotation_alignment, Bian et al. 2020's weak
-                            #   rectification; docs/training.md "Rotation by image alignment")
+                            #   rectification; docs/training.md "Rotation by image alignment") | derotated_pair = the same rotation, and
+                            #   the pose network (separate_encoder only) sees the reference warped onto the target's orientation, so the
+                            #   pair differs by the translation's parallax alone (session 8: no gain, docs/training.md "Translation")
+  pose_input_scale: 1       # pose network input at this multiple of train.height x width (1, 2 or 4; > 1 needs pose_net
+                            #   separate_encoder; the official code: 1, one resolution for both networks; session 8: 2 gave no gain
+                            #   at 64x80, docs/training.md "Translation")
   encoder_bn_updates: upstream  # once = each frame updates the shared encoder's batch-norm running stats once per step (3x) |
                             #   upstream = 11x per step in upstream's order (3 depth + 8 pose passes; replayed without gradient).
                             #   Training outputs and gradients are identical; only eval-mode networks differ. No effect with separate_encoder
@@ -84,8 +89,9 @@ loss:                       # self-supervised loss, Eq. (3)-(9)
   lambda_sm: 0.01           # smoothness weight (official scripts: 0.01, the default here; paper text: 0.1)
   with_ssim: true           # SSIM term in L_pe
   with_mask: true           # M_gp = 1 - G_diff weighting
-  with_auto_mask: false     # M_sp static-pixel mask (Eq. 8; upstream: on). Off by default: with it the translation settles with
-                            #   either sign (outdoors 100 % reversed), docs/training.md "The static-pixel mask decides the sign"
+  with_auto_mask: true      # M_sp static-pixel mask (Eq. 8; upstream: on). Off from session 5 to 7 (with the pose network's own
+                            #   rotation it let the translation settle with either sign); with rotation_from_alignment it no longer
+                            #   hurts (seeds 0-2), docs/training.md "The static-pixel mask with the rotation prior"
   num_scales: 1             # decoder scales used in the loss (upstream: 1)
   padding_mode: zeros       # grid_sample padding for warping: zeros | border
   mean_over: masked_points   # denominator of L_rec, L_gc: valid_points = |V_p| (Eq. 7, 9) | masked_points = |V_p & M_sp| (upstream code)

@@ -27,5 +27,6 @@ model:
   pose_scale: 0.01
   pose_inputs: both_orders        # pose(tgt, ref) and pose(ref, tgt) predicted separately (compute_pose_with_inv)
   pose_prior: none                # the pose vector is the network output alone (no rotation by image alignment)
+  pose_input_scale: 1             # one resolution for both networks
   input_normalization: fixed      # (raw / 2^14 - 0.45) / 0.225 (ArrayToTensor(max_value=2**14) + Normalize)
   input_units: counts14           # ViViD's 14-bit counts (max_value=2**14 above)

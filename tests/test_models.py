@@ -20,6 +20,7 @@ from thermodepth.models import (
     DISP_BETA,
     POSE_NETS,
     DepthPoseNet,
+    PoseFrames,
     ResNetEncoder,
     load_imagenet_weights,
 )
@@ -49,6 +50,7 @@ def model_params(
         pose_inputs=pose_inputs,  # type: ignore[arg-type]
         pose_prior="none",
         encoder_bn_updates=encoder_bn_updates,  # type: ignore[arg-type]
+        pose_input_scale=1,
     )
 
 
@@ -551,3 +553,22 @@ def test_checkpoint_rebuilds_the_pose_net_it_was_trained_with(tmp_path: Path) ->
     with torch.no_grad():
         expected = pose_vec2mat(model.pose(x[:-1], x[1:])).double().numpy()  # pose(i, i+1)
     np.testing.assert_allclose(rel, expected, rtol=1e-5, atol=1e-7)
+
+
+def test_pose_input_scale_needs_the_separate_encoder_and_the_pose_frames() -> None:
+    with pytest.raises(ValueError, match="pose_input_scale must be 1, 2 or 4"):
+        dataclasses.replace(model_params(), pose_input_scale=3)
+    with pytest.raises(ValueError, match="separate_encoder"):
+        DepthPoseNet(dataclasses.replace(model_params(), pose_input_scale=2))
+    net = DepthPoseNet(
+        dataclasses.replace(model_params(pose_net="separate_encoder"), pose_input_scale=2)
+    ).eval()
+    lo = torch.rand(2, 1, 64, 80)
+    hi = torch.nn.functional.interpolate(lo, scale_factor=2.0)
+    with pytest.raises(ValueError, match="needs pose_frames"):
+        net.predict_group(lo, [lo, lo])
+    with torch.no_grad():
+        pred = net.predict_group(lo, [lo, lo], pose_frames=PoseFrames(hi, [hi, hi], torch.eye(3)))
+        direct = net.pose(hi, hi)
+    assert pred.tgt_disps[0].shape == (2, 1, 64, 80)  # depth at the model's resolution
+    assert torch.allclose(pred.poses[0], direct, atol=1e-6)  # pose from the fine frames

@@ -128,6 +128,46 @@ def test_pose_prior_keeps_the_gradient_of_the_network() -> None:
     assert grad is not None and grad.abs().sum() > 0
 
 
+def test_derotated_pair_shows_the_network_the_reference_turned_onto_the_target() -> None:
+    """model.pose_prior derotated_pair: the pose network's second input is the reference warped
+    by the estimated rotation (≈ the target where both see the scene), its rotation outputs are
+    unused and its translation t′ is expressed in the target's orientation, ref_t = R t′."""
+    params = dataclasses.replace(
+        model_params(pose_net="separate_encoder"), pose_prior="derotated_pair"
+    )
+    net = DepthPoseNet(params).eval()
+    angles = torch.tensor([[0.01, -0.07, 0.0], [0.0, 0.05, 0.02]])
+    ref = _texture(2, seed=7)
+    K = _K(2)
+    tgt = _rotated_view(ref, angles, K)
+    seen: list[torch.Tensor] = []
+    own = net._network_pose
+
+    def spy(a: torch.Tensor, b: torch.Tensor, fa: object, fb: object) -> torch.Tensor:
+        seen.append(b)
+        return own(a, b, None, None)
+
+    net._network_pose = spy  # type: ignore[method-assign]
+    with torch.no_grad():
+        vec = net.pose(tgt, ref, K=K)
+    inner = (slice(None), slice(None), slice(12, -12), slice(12, -12))
+    assert (seen[0] - tgt)[inner].abs().max() < 0.05 * tgt.abs().max()  # derotated ≈ target
+    assert (ref - tgt)[inner].abs().max() > 0.3 * tgt.abs().max()  # the raw pair is not
+    R = estimate_rotation(tgt, ref, K)
+    t_net = own(tgt, seen[0], None, None)[:, :3]
+    T = pose_vec2mat(vec)
+    assert torch.allclose(T[:, :3, :3], R, atol=1e-6)
+    assert torch.allclose(T[:, :3, 3], (R @ t_net[..., None])[..., 0], atol=1e-6)
+
+
+def test_derotated_pair_needs_the_separate_pose_encoder() -> None:
+    params = dataclasses.replace(
+        model_params(pose_net="concat_squeeze"), pose_prior="derotated_pair"
+    )
+    with pytest.raises(ValueError, match="separate_encoder"):
+        DepthPoseNet(params)
+
+
 def test_pose_prior_needs_the_intrinsics() -> None:
     params = dataclasses.replace(model_params(), pose_prior="rotation_alignment")
     net = DepthPoseNet(params).eval()

@@ -73,6 +73,7 @@ UPSTREAM_VALUES = {
         "pose_scale": 0.01,
         "pose_inputs": "both_orders",
         "pose_prior": "none",
+        "pose_input_scale": 1,
         "encoder_bn_updates": "upstream",
         "input_normalization": "fixed",
         "input_units": "counts14",

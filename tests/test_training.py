@@ -22,6 +22,7 @@ import yaml
 
 from conftest import make_processed_vivid, tiny_train_params, train_stage_command
 from thermodepth import config
+from thermodepth.camera import scale_intrinsics
 from thermodepth.checkpoint import load_checkpoint, load_model
 from thermodepth.data.preprocess import raw_to_input
 from thermodepth.data.processed import load_sequence
@@ -217,6 +218,44 @@ def test_inputs_and_loss_images_share_the_augmentation(
         assert diff.min() > -0.1 / 255 and diff.max() < 1.1 / 255
         flips.add(bool(s["K"][0, 2] < 31.5 - 3))  # principal point moved by a flip
     assert len(flips) == 2  # both flipped and unflipped samples were checked
+
+
+def test_pose_inputs_are_the_same_window_at_the_pose_resolution(
+    data: tuple[Path, Path], tiny_params: Params
+) -> None:
+    """model.pose_input_scale 2: each sample also holds the group at twice the size, cut by the
+    same flip and scale-crop window (its 2×2 mean ≈ the network input) with the matching K."""
+    h, w = tiny_params.train.height, tiny_params.train.width
+    assert "pose_inputs" not in _dataset(data, tiny_params)[(1, 0)]
+    dset = _dataset(data, tiny_params, pose_input_scale=2)
+    flips = set()
+    for index in range(len(dset)):
+        s = dset[(1, index)]
+        hi, lo = s["pose_inputs"], s["inputs"]
+        assert hi.shape == (3, 1, 2 * h, 2 * w) and hi.dtype == torch.float32
+        pooled = torch.nn.functional.avg_pool2d(hi, 2)
+        assert (pooled - lo).abs().mean() < 0.1 * (lo - lo.mean()).abs().mean()
+        expected_K = scale_intrinsics(s["K"].numpy().astype(np.float64), (h, w), (2 * h, 2 * w))
+        np.testing.assert_allclose(s["pose_K"].numpy(), expected_K, rtol=1e-5)
+        flips.add(bool(s["K"][0, 2] < (w - 1) / 2 - 3))
+    assert len(flips) == 2  # flipped and unflipped windows were both checked
+
+
+@pytest.mark.slow
+def test_pose_network_at_twice_the_resolution_trains_and_evaluates(
+    tmp_path: Path, data: tuple[Path, Path], tiny_params: Params, no_tracking: None
+) -> None:
+    """A whole tiny run with model.pose_input_scale 2 (training steps, validation ATE through
+    consecutive_relative_poses), and the stored model rebuilds with the pose network's size."""
+    model = dataclasses.replace(tiny_params.model, pose_net="separate_encoder", pose_input_scale=2)
+    params = dataclasses.replace(
+        tiny_params, model=model, train=dataclasses.replace(tiny_params.train, epochs=1)
+    )
+    paths = _paths(data, tmp_path)
+    result = train(paths, SCENE, params, project_root=tmp_path, progress=False)
+    assert np.isfinite(result["final"]["ate"])
+    net, stored = load_model(paths.checkpoint_dir / "last.pt", torch.device("cpu"))
+    assert stored.model.pose_input_scale == 2 and net.pose_input_scale == 2
 
 
 def test_augmentation_is_deterministic_per_key(

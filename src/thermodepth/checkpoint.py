@@ -51,6 +51,7 @@ KEYS_ADDED: dict[tuple[str, str], Any] = {
     ("model", "pose_inputs"): "both_orders",
     ("model", "encoder_bn_updates"): "once",
     ("model", "pose_prior"): "none",
+    ("model", "pose_input_scale"): 1,
     ("loss", "image_normalization"): "unit",
     ("loss", "out_of_view"): "blend",
     ("loss", "smoothness"): "target_disparity",

@@ -39,7 +39,7 @@ Example:
     >>> p = ModelParams("resnet18", pretrained_weights=None, input_units="counts14",
     ...                 input_normalization="fixed", input_mean=0.45, input_std=0.225,
     ...                 pose_net="concat_squeeze", pose_scale=0.01, pose_inputs="both_orders",
-    ...                 pose_prior="none", encoder_bn_updates="once")
+    ...                 pose_prior="none", encoder_bn_updates="once", pose_input_scale=1)
     >>> net = DepthPoseNet(p).eval()
     >>> img = torch.zeros(2, 1, 64, 80)
     >>> feats = net.encode(img)
@@ -61,7 +61,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from thermodepth.geometry import invert_pose_vec, mat2pose_vec, pose_vec2mat
+from thermodepth.geometry import inverse_warp, invert_pose_vec, mat2pose_vec, pose_vec2mat
 from thermodepth.params import ModelParams
 from thermodepth.rotation_alignment import estimate_rotation
 from thermodepth.shapes import check_shape
@@ -73,7 +73,12 @@ DISP_BETA = 0.01
 POSE_NETS: tuple[str, ...] = ("squeeze_each", "concat_squeeze", "separate_encoder")
 # model.pose_inputs values; see the module docstring.
 POSE_INPUTS: tuple[str, ...] = ("both_orders", "time_ordered")
-POSE_PRIORS: tuple[str, ...] = ("none", "rotation_alignment", "rotation_from_alignment")
+POSE_PRIORS: tuple[str, ...] = (
+    "none",
+    "rotation_alignment",
+    "rotation_from_alignment",
+    "derotated_pair",
+)
 # Monodepth2's pose decoder width (channels after the squeeze and in the pose convs).
 POSE_DECODER_CH = 256
 NUM_DEPTH_SCALES = 4
@@ -329,6 +334,21 @@ class PoseDecoder(nn.Module):
         return self.scale * self.pose2(x).mean(dim=(2, 3))
 
 
+@dataclass(frozen=True)
+class PoseFrames:
+    """A group's frames at the pose network's resolution (``model.pose_input_scale`` > 1).
+
+    Attributes:
+        tgt: ``[B, 1, s·H, s·W]`` network input of the target.
+        refs: the references, each ``[B, 1, s·H, s·W]``, in the order of ``ref_imgs``.
+        K: ``[B, 3, 3]`` intrinsics at ``s·H × s·W``.
+    """
+
+    tgt: Tensor
+    refs: Sequence[Tensor]
+    K: Tensor
+
+
 @dataclass
 class GroupPrediction:
     """Network outputs for one target and its references (features computed once per frame).
@@ -393,8 +413,20 @@ class DepthPoseNet(nn.Module):
             raise ValueError(
                 f"unknown pose_prior {params.pose_prior!r}; expected one of {POSE_PRIORS}"
             )
+        if params.pose_input_scale != 1 and params.pose_net != "separate_encoder":
+            raise ValueError(
+                f"model.pose_input_scale {params.pose_input_scale} needs model.pose_net "
+                "separate_encoder (the shared encoder sees the depth network's resolution)"
+            )
+        if params.pose_prior == "derotated_pair" and params.pose_net != "separate_encoder":
+            raise ValueError(
+                "model.pose_prior derotated_pair needs model.pose_net separate_encoder (the "
+                "derotated reference is a new image: the shared encoder's features of the frame "
+                "do not describe it)"
+            )
         self.pose_net = params.pose_net
         self.pose_inputs = params.pose_inputs
+        self.pose_input_scale = params.pose_input_scale
         self.pose_prior = params.pose_prior
         self.encoder_bn_updates = params.encoder_bn_updates
         self.encoder = ResNetEncoder(params.encoder)
@@ -460,21 +492,33 @@ class DepthPoseNet(nn.Module):
                 after it, ``ref_T_tgt = net_T @ [ref_R_tgt | 0]`` (the network predicts the
                 translation and a residual rotation); ``rotation_from_alignment`` takes the
                 rotation from it alone, ``ref_T_tgt = [ref_R_tgt | net_t]`` (the network's
-                rotation outputs are unused).
+                rotation outputs are unused); ``derotated_pair`` also takes the rotation from
+                it alone, but the network sees ``ref`` warped by the rotation homography onto
+                the target's orientation (the pair then differs by the translation's parallax
+                only) and predicts that camera's translation ``t′``:
+                ``ref_T_tgt = [ref_R_tgt | 0] @ [I | t′]`` (Bian et al. 2020's weak
+                rectification, applied to the pose network's input only).
         """
-        vec = self._network_pose(tgt_img, ref_img, features_tgt, features_ref)
         if self.pose_prior == "none":
-            return vec
+            return self._network_pose(tgt_img, ref_img, features_tgt, features_ref)
         if K is None:
             raise ValueError(f"pose: model.pose_prior {self.pose_prior} needs the intrinsics K")
-        if self.pose_prior == "rotation_from_alignment":
-            vec = torch.cat([vec[:, :3], torch.zeros_like(vec[:, 3:])], dim=1)
         check_shape("K", K, (tgt_img.shape[0], 3, 3))
         rot = estimate_rotation(tgt_img.detach(), ref_img.detach(), K.detach())
-        prior = torch.zeros(rot.shape[0], 4, 4, dtype=vec.dtype, device=vec.device)
-        prior[:, :3, :3] = rot.to(vec.dtype)
+        prior = torch.zeros(rot.shape[0], 4, 4, dtype=tgt_img.dtype, device=tgt_img.device)
+        prior[:, :3, :3] = rot.to(tgt_img.dtype)
         prior[:, 3, 3] = 1.0
-        return mat2pose_vec(pose_vec2mat(vec) @ prior)
+        if self.pose_prior == "derotated_pair":
+            with torch.no_grad():  # ref(K R K⁻¹ p): what a camera at tgt's orientation sees
+                ones = torch.ones_like(tgt_img)
+                derotated, _ = inverse_warp(ref_img.detach(), ones, prior, K.detach(), "zeros")
+            vec = self._network_pose(tgt_img, derotated, None, None)
+            vec = torch.cat([vec[:, :3], torch.zeros_like(vec[:, 3:])], dim=1)
+            return mat2pose_vec(prior @ pose_vec2mat(vec))
+        vec = self._network_pose(tgt_img, ref_img, features_tgt, features_ref)
+        if self.pose_prior == "rotation_from_alignment":
+            vec = torch.cat([vec[:, :3], torch.zeros_like(vec[:, 3:])], dim=1)
+        return mat2pose_vec(pose_vec2mat(vec) @ prior.to(vec.dtype))
 
     def _network_pose(
         self,
@@ -514,7 +558,11 @@ class DepthPoseNet(nn.Module):
         return self.depth(self.encode(img))
 
     def predict_group(
-        self, tgt_img: Tensor, ref_imgs: Sequence[Tensor], K: Tensor | None = None
+        self,
+        tgt_img: Tensor,
+        ref_imgs: Sequence[Tensor],
+        K: Tensor | None = None,
+        pose_frames: PoseFrames | None = None,
     ) -> GroupPrediction:
         """Depth of every frame and poses in both directions, encoding each frame once.
 
@@ -535,24 +583,39 @@ class DepthPoseNet(nn.Module):
                 middle (the dataset's group order): the first ``len(ref_imgs) // 2`` precede
                 the target in time, the others follow it.
             K: ``[B, 3, 3]`` intrinsics (needed by any ``model.pose_prior`` but ``none``).
+            pose_frames: the same frames at the pose network's resolution
+                (``model.pose_input_scale`` > 1), with their intrinsics; required then.
         """
+        if (pose_frames is None) != (self.pose_input_scale == 1):
+            raise ValueError(
+                f"predict_group: model.pose_input_scale {self.pose_input_scale} "
+                + ("needs pose_frames" if pose_frames is None else "takes no pose_frames")
+            )
+        if pose_frames is None:
+            pose_tgt, pose_refs, pose_K = tgt_img, list(ref_imgs), K
+        else:
+            pose_tgt, pose_refs, pose_K = pose_frames.tgt, list(pose_frames.refs), pose_frames.K
+            if len(pose_refs) != len(ref_imgs):
+                raise ValueError("predict_group: pose_frames.refs and ref_imgs differ in number")
         replay = self.training and self.shares_encoder and self.encoder_bn_updates == "upstream"
         with record_bn_batch_stats(self.encoder) if replay else nullcontext() as stats:
             tgt_feats = self.encode(tgt_img)
             refs = [(r, self.encode(r)) for r in ref_imgs]
         if stats is not None:
             replay_upstream_bn_updates(stats, len(ref_imgs))
+        # The pose network's frames (the same as the depth network's at pose_input_scale 1).
+        prs = [(p, f) for p, (_, f) in zip(pose_refs, refs, strict=True)]
         if self.pose_inputs == "both_orders":
-            poses = [self.pose(tgt_img, r, tgt_feats, f, K) for r, f in refs]
-            poses_inv = [self.pose(r, tgt_img, f, tgt_feats, K) for r, f in refs]
+            poses = [self.pose(pose_tgt, r, tgt_feats, f, pose_K) for r, f in prs]
+            poses_inv = [self.pose(r, pose_tgt, f, tgt_feats, pose_K) for r, f in prs]
         else:  # time_ordered
             poses, poses_inv = [], []
-            for k, (r, f) in enumerate(refs):
-                if k < len(refs) // 2:  # ref before tgt: predict tgt_T_ref
-                    inv = self.pose(r, tgt_img, f, tgt_feats, K)
+            for k, (r, f) in enumerate(prs):
+                if k < len(prs) // 2:  # ref before tgt: predict tgt_T_ref
+                    inv = self.pose(r, pose_tgt, f, tgt_feats, pose_K)
                     fwd = invert_pose_vec(inv)
                 else:  # ref after tgt: predict ref_T_tgt
-                    fwd = self.pose(tgt_img, r, tgt_feats, f, K)
+                    fwd = self.pose(pose_tgt, r, tgt_feats, f, pose_K)
                     inv = invert_pose_vec(fwd)
                 poses.append(fwd)
                 poses_inv.append(inv)

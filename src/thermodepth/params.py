@@ -176,8 +176,10 @@ class MappingParams:
 InputNormalization = Literal["fixed", "robust"]
 # Frame order the pose network sees: both orders, 2 calls per pair (official) | earlier frame first.
 PoseInputs = Literal["both_orders", "time_ordered"]
-# What the pose vector is composed with: nothing (official) | a rotation by direct image alignment.
-PosePrior = Literal["none", "rotation_alignment", "rotation_from_alignment"]
+# What the pose vector is composed with: nothing (official) | a rotation by direct image alignment
+# (after the network's pose | instead of its rotation | instead of its rotation, the network seeing
+# the reference derotated onto the target).
+PosePrior = Literal["none", "rotation_alignment", "rotation_from_alignment", "derotated_pair"]
 
 
 @dataclass(frozen=True)
@@ -197,9 +199,16 @@ class ModelParams:
     pose_inputs: PoseInputs
     pose_prior: PosePrior
     encoder_bn_updates: Literal["once", "upstream"]
+    # The pose network's input resolution, in multiples of train.height × width (1: the depth
+    # network's; >1 needs pose_net separate_encoder: the frames are read at the finer size).
+    pose_input_scale: int
 
     def __post_init__(self) -> None:
         _positive(input_std=self.input_std, pose_scale=self.pose_scale)
+        if self.pose_input_scale not in (1, 2, 4):
+            raise ValueError(
+                f"model.pose_input_scale must be 1, 2 or 4, got {self.pose_input_scale}"
+            )
 
 
 # Loss-side switches between the paper/our choice and the official code (docs/upstream.md).

@@ -144,7 +144,7 @@ def _to_homogeneous(poses: np.ndarray) -> np.ndarray:
 
 
 def consecutive_input_chunks(
-    raws: np.ndarray, params: Params, batch_size: int, progress: bool = False
+    raws: np.ndarray, params: Params, batch_size: int, progress: bool = False, scale: int = 1
 ) -> Iterator[np.ndarray]:
     """Network inputs of a sequence's frames in overlapping chunks for consecutive pairs.
 
@@ -156,15 +156,17 @@ def consecutive_input_chunks(
         raws: ``[N, H, W]`` uint16 raw frames in time order.
         params: the model's params (``train.height/width``, ``model.input_*``).
 
+        scale: the inputs at ``scale ×`` the model's resolution (``model.pose_input_scale``).
+
     Yields:
-        float32 ``[n, 1, train.height, train.width]`` (:func:`prepare_inputs`).
+        float32 ``[n, 1, scale · train.height, scale · train.width]`` (:func:`prepare_inputs`).
     """
     starts = range(0, len(raws) - 1, batch_size)
     for start in tqdm(starts, desc="pose", unit="batch", disable=not progress, leave=False):
         yield prepare_inputs(
             raws[start : start + batch_size + 1],
-            params.train.height,
-            params.train.width,
+            scale * params.train.height,
+            scale * params.train.width,
             params.model.input_mean,
             params.model.input_std,
             params.model.input_normalization,
@@ -189,8 +191,9 @@ def consecutive_relative_poses(
 
     Args:
         raws: ``[N, H, W]`` uint16 raw counts of a sequence in time order, ``N >= 2``.
-        K: float ``[3, 3]`` intrinsics at the raws' ``H × W`` (scaled here to the model's
-            resolution); required by any ``model.pose_prior`` but ``none``.
+        K: float ``[3, 3]`` intrinsics at the raws' ``H × W`` (scaled here to the pose
+            network's resolution, ``model.pose_input_scale`` × the model's); required by any
+            ``model.pose_prior`` but ``none``.
 
     Returns:
         float64 ``[N − 1, 4, 4]``.
@@ -200,12 +203,13 @@ def consecutive_relative_poses(
     if batch_size < 1:
         raise ValueError(f"consecutive_relative_poses: batch_size must be >= 1, got {batch_size}")
     device = _model_device(model)
+    scale = model.pose_input_scale  # the pose network's resolution
     K_model = None
     if K is not None:
-        size = (params.train.height, params.train.width)
+        size = (scale * params.train.height, scale * params.train.width)
         K_model = torch.from_numpy(scale_intrinsics(K, raws.shape[1:], size)).float().to(device)
     mats = []
-    for chunk in consecutive_input_chunks(raws, params, batch_size, progress):
+    for chunk in consecutive_input_chunks(raws, params, batch_size, progress, scale):
         imgs = torch.from_numpy(chunk).to(device)
         tgt_feats = ref_feats = None
         if model.shares_encoder:

@@ -175,6 +175,9 @@ class GroupDataset(torch.utils.data.Dataset):
     ``"K"``       float32 ``[3, 3]`` — intrinsics of the augmented ``h × w`` images.
     ``"depth"``   float32 ``[1, h, w]`` — GT z-depth of the target in metres, 0 = no measurement
                   (only when ``with_depth``; nearest-neighbour resized).
+    ``"pose_inputs"`` float32 ``[L, 1, s·h, s·w]`` — the network inputs at the pose network's
+                  size, ``s`` = ``model.pose_input_scale`` (only when ``s > 1``; the same window).
+    ``"pose_K"``  float32 ``[3, 3]`` — their intrinsics (only when ``s > 1``).
     ``"sequence"``int — position of the sample's sequence in :attr:`sequences`.
     ``"group"``   int — group number inside that sequence.
 
@@ -205,6 +208,7 @@ class GroupDataset(torch.utils.data.Dataset):
         with_depth: bool = False,
         loss_image_order: LossImageOrder = "map_then_augment",
         mapper: Mapper | None = None,
+        pose_input_scale: int = 1,
     ) -> None:
         if loss_image_order not in LOSS_IMAGE_ORDERS:
             raise ValueError(
@@ -224,6 +228,7 @@ class GroupDataset(torch.utils.data.Dataset):
         self.with_depth = with_depth
         self.loss_image_order = loss_image_order
         self.mapper = mapper
+        self.pose_input_scale = pose_input_scale
         self._groups = [cache.groups(s.name) for s in self.sequences]
         self._index = [np.asarray(cache.index(s.name), dtype=np.int64) for s in self.sequences]
         self._items: list[tuple[int, int]] = []
@@ -285,6 +290,16 @@ class GroupDataset(torch.utils.data.Dataset):
             "sequence": si,
             "group": g,
         }
+        if self.pose_input_scale > 1:  # the same window, read at the pose network's size
+            ph, pw = self.pose_input_scale * aug.height, self.pose_input_scale * aug.width
+            pose_raw = apply_window(raw, window, ph, pw)
+            pose_inputs = raw_to_input(
+                pose_raw, self.input_mean, self.input_std, self.input_normalization,
+                self.input_units,
+            )  # fmt: skip
+            pose_K = window_intrinsics(seq.K, window, src_w, ph, pw)
+            sample["pose_inputs"] = torch.from_numpy(pose_inputs[:, None])
+            sample["pose_K"] = torch.from_numpy(pose_K.astype(np.float32))
         if self.with_depth:
             target = int(positions[len(positions) // 2])
             depth = apply_window(

@@ -34,7 +34,7 @@ from thermodepth.data.units import InputRange, training_input_range
 from thermodepth.fileio import sha256_file, write_json
 from thermodepth.losses import compute_losses, supervised_loss
 from thermodepth.mapcache import MANIFEST, MappingCache, open_cache
-from thermodepth.models import DepthPoseNet
+from thermodepth.models import DepthPoseNet, PoseFrames
 from thermodepth.params import Params
 from thermodepth.predict import resolve_device
 from thermodepth.stage import StageError
@@ -175,7 +175,11 @@ def step_losses(model: DepthPoseNet, batch: dict[str, Any], params: Params) -> A
         disps = model.depth(model.encode(inputs[:, t]))
         terms: Any = supervised_loss([1.0 / d for d in disps], batch["depth"], params.loss)
     else:
-        pred = model.predict_group(inputs[:, t], [inputs[:, i] for i in refs], K)
+        pose_frames = None
+        if "pose_inputs" in batch:  # model.pose_input_scale > 1
+            hi = batch["pose_inputs"]
+            pose_frames = PoseFrames(hi[:, t], [hi[:, i] for i in refs], batch["pose_K"])
+        pred = model.predict_group(inputs[:, t], [inputs[:, i] for i in refs], K, pose_frames)
         terms = compute_losses(
             images[:, t],
             [images[:, i] for i in refs],
@@ -465,6 +469,7 @@ def _train(
         seed=tp.seed,
         with_depth=tp.mode == "supervised",
         loss_image_order=tp.loss_image_order,
+        pose_input_scale=params.model.pose_input_scale,
         # augment_then_map maps each augmented group with the map stage's function and params.
         mapper=GroupMapping.from_params(params.mapping, scene)
         if tp.loss_image_order == "augment_then_map"
