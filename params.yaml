@@ -73,7 +73,12 @@ model:                      # depth and pose networks (docs/upstream.md: pose ne
                             #   and a residual rotation | rotation_from_alignment = the rotation is the estimate's alone, the network
                             #   predicts the translation (default since session 6: val RE 8x below the static camera's indoors, where the
                             #   pose network alone learned no rotation; thermodepth.rotation_alignment, Bian et al. 2020's weak
-                            #   rectification; docs/training.md "Rotation by image alignment")
+                            #   rectification; docs/training.md "Rotation by image alignment") | derotated_pair = the same rotation, and
+                            #   the pose network (separate_encoder only) sees the reference warped onto the target's orientation, so the
+                            #   pair differs by the translation's parallax alone (session 8: no gain, docs/training.md "Translation")
+  pose_input_scale: 1       # pose network input at this multiple of train.height x width (1, 2 or 4; > 1 needs pose_net
+                            #   separate_encoder; the official code: 1, one resolution for both networks; session 8: 2 gave no gain
+                            #   at 64x80, docs/training.md "Translation")
   encoder_bn_updates: upstream  # once = each frame updates the shared encoder's batch-norm running stats once per step (3x) |
                             #   upstream = 11x per step in upstream's order (3 depth + 8 pose passes; replayed without gradient).
                             #   Training outputs and gradients are identical; only eval-mode networks differ. No effect with separate_encoder
