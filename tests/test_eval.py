@@ -381,6 +381,9 @@ def test_constant_velocity_is_exact_on_constant_motion(
         assert res["ate_mean"] == pytest.approx(static["ate_mean"])  # ours is static here
         aligned = res["baselines"]["alignment_cv"]  # random frames: only its shape is known
         assert aligned["n_snippets"] == 5 and math.isfinite(aligned["ate_mean"])
+        orb = res["baselines"]["orb_essential"]  # the classical row, on the same snippets
+        assert orb["n_snippets"] == 5 and math.isfinite(orb["ate_mean"])
+        assert 0.0 <= orb["failed_fraction"] <= 1.0
     saved = json.loads((tmp_path / "p.json").read_text())
     assert saved["sequences"]["indoor_robust_dark"]["baselines"]["static"]["ate_mean"] > 0.1
 
@@ -446,6 +449,7 @@ def test_real_network_pose_and_report(real_run: Path) -> None:
     for name, label in (
         ("static", "Static camera (identity)"),
         ("constant_velocity", "Constant velocity (train mean step)"),
+        ("orb_essential", "ORB + essential matrix (OpenCV, mapped frames)"),
     ):
         cells = " | ".join(
             f"{s['ate_mean']:.4f}±{s['ate_std']:.4f} | {s['re_mean']:.4f}±{s['re_std']:.4f}"
@@ -459,6 +463,8 @@ def test_real_network_pose_and_report(real_run: Path) -> None:
         in report
     )
     assert report.count("beats constant velocity (ATE): ") == 3
+    failed = f"{100 * first['baselines']['orb_essential']['failed_fraction']:.0f}%"
+    assert f"ORB failed on {failed} of the pairs (scored by its last pose)" in report
     negative = f"{100 * first['negative_scale_fraction']:.0f}%"
     assert f"| indoor_robust_dark | {N_FRAMES} | {N_FRAMES - 4} | {negative} |" in report
 

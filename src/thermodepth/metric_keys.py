@@ -32,6 +32,10 @@ ALIGNMENT_CV = "alignment_cv"
 (:func:`thermodepth.rotation_alignment.estimate_rotation`, on the frames as the model sees them)
 with the constant-velocity step's translation; what ``model.pose_prior:
 rotation_from_alignment`` gives with a pose network that learned only the mean translation."""
-EVAL_POSE_BASELINES: tuple[str, ...] = (*POSE_BASELINES, ALIGNMENT_CV)
+ORB_ESSENTIAL = "orb_essential"
+"""Pose baseline of ``eval_pose`` only: OpenCV ORB matches on the mapped frames, a RANSAC
+essential matrix and ``recoverPose`` per consecutive pair (:mod:`thermodepth.evaluation.two_view`),
+the classical stand-in for Table II's ORB-SLAM2 row; its entry also holds ``failed_fraction``."""
+EVAL_POSE_BASELINES: tuple[str, ...] = (*POSE_BASELINES, ALIGNMENT_CV, ORB_ESSENTIAL)
 """The pose baselines of ``metrics/pose_<scene>.json`` (``sequences.<seq>.baselines.<name>``),
 in report order."""

@@ -24,6 +24,7 @@ from thermodepth.metric_keys import (
     DEPTH_METRIC_KEYS,
     EVAL_POSE_BASELINES,
     LAYOUT,
+    ORB_ESSENTIAL,
     OURS,
     STATIC,
 )
@@ -35,6 +36,7 @@ BASELINE_LABELS: dict[str, str] = {
     STATIC: "Static camera (identity)",
     CONSTANT_VELOCITY: "Constant velocity (train mean step)",
     ALIGNMENT_CV: "Alignment rotation + train mean translation",
+    ORB_ESSENTIAL: "ORB + essential matrix (OpenCV, mapped frames)",
 }
 PAPER_LABEL = "*Paper: Ours (real ViViD)*"
 
@@ -157,7 +159,8 @@ def _pose_table(data: dict[str, Any]) -> list[str]:
 def _pose_verdicts(seqs: dict[str, Any]) -> list[str]:
     """One line per sequence: ours against the static camera (ATE and RE), constant velocity
     (ATE, as training validation's ``beats_constant_velocity_ate``; RE shown) and, where the
-    metrics have it, the alignment rotation with the mean translation (ATE)."""
+    metrics have it, the alignment rotation with the mean translation and the ORB two-view
+    baseline (ATE; with ORB's share of failed pairs)."""
     lines = []
     for s in seqs.values():
         base = s.get("baselines", {})
@@ -166,8 +169,9 @@ def _pose_verdicts(seqs: dict[str, Any]) -> list[str]:
             (STATIC, "static", True),
             (CONSTANT_VELOCITY, "constant velocity", False),
             (ALIGNMENT_CV, "alignment + mean translation", False),
+            (ORB_ESSENTIAL, "ORB + essential matrix", False),
         ):
-            if name not in base and name == ALIGNMENT_CV:
+            if name not in base and name in (ALIGNMENT_CV, ORB_ESSENTIAL):
                 continue  # metrics written before the baseline existed
             if name not in base:
                 parts.append(f"{label}: not in the metrics file")
@@ -179,6 +183,9 @@ def _pose_verdicts(seqs: dict[str, Any]) -> list[str]:
                 f"beats {label} ({rule}): {_yes(wins)} (ATE {s['ate_mean']:.4f} vs "
                 f"{b['ate_mean']:.4f}, RE {s['re_mean']:.4f} vs {b['re_mean']:.4f})"
             )
+        if ORB_ESSENTIAL in base:
+            failed = base[ORB_ESSENTIAL]["failed_fraction"]
+            parts.append(f"ORB failed on {100 * failed:.0f}% of the pairs (scored by its last pose)")
         negative = s.get("negative_scale_fraction", 0.0)
         if negative > 0:  # its ATE there was bought by flipping the prediction
             parts.append(f"negative ATE scale in {100 * negative:.0f}% of the snippets")

@@ -25,8 +25,9 @@ from thermodepth.data.layout import read_split
 from thermodepth.data.processed import ProcessedSequence, load_sequence, load_split
 from thermodepth.data.splits import known_sequence
 from thermodepth.evaluation.common import load_evaluated, method_info, run_params
+from thermodepth.evaluation.two_view import mapped_pair_poses
 from thermodepth.fileio import write_json
-from thermodepth.metric_keys import ALIGNMENT_CV, CONSTANT_VELOCITY
+from thermodepth.metric_keys import ALIGNMENT_CV, CONSTANT_VELOCITY, ORB_ESSENTIAL
 from thermodepth.metrics import align_trajectory, rotation_angle, snippet_summary
 from thermodepth.params import Params
 from thermodepth.predict import (
@@ -40,6 +41,7 @@ from thermodepth.predict import (
     snippet_pairs,
 )
 from thermodepth.rotation_alignment import estimate_rotation
+from thermodepth.training.dataset import GroupMapping
 from thermodepth.vivid import POSE_LABELS, POSE_SEQUENCES
 from thermodepth.viz import TrajectoryPanel, save_trajectory_figure
 
@@ -92,6 +94,7 @@ def _sequence_pose(
     model: Any,
     seq: ProcessedSequence,
     model_params: Params,
+    scene: str,
     snippet: int,
     batch_size: int,
     baseline_steps: dict[str, np.ndarray],
@@ -112,6 +115,14 @@ def _sequence_pose(
         raws, model_params, seq.K, baseline_steps[CONSTANT_VELOCITY][:3, 3], batch_size
     )
     baselines[ALIGNMENT_CV] = snippet_summary(snippet_pairs(seq.poses, aligned, snippet))
+    # the classical row: each consecutive pair mapped by the model's own mapping, at the
+    # processed resolution
+    mapper = GroupMapping.from_params(model_params.mapping, scene)
+    two_view = mapped_pair_poses(raws, seq.K, mapper)
+    baselines[ORB_ESSENTIAL] = {
+        **snippet_summary(snippet_pairs(seq.poses, two_view.relative, snippet)),
+        "failed_fraction": two_view.failed_fraction,
+    }
     gt_xyz = poses_relative_to_first(seq.poses)[:, :, 3]
     pred_xyz = chain_relative_poses(relative)[:, :3, 3]
     aligned_scale, rmse_scale = align_trajectory(gt_xyz, pred_xyz, "scale")
@@ -167,7 +178,8 @@ def evaluate_pose(
                                  "baselines": {"static": {n_snippets, ate_mean, ..., re_mean,
                                                           ...},
                                                "constant_velocity": {...},
-                                               "alignment_cv": {...}},
+                                               "alignment_cv": {...},
+                                               "orb_essential": {..., "failed_fraction"}},
                                  "trajectory_rmse_scale", "trajectory_rmse_sim3",
                                  "trajectory_length"}}}
 
@@ -237,7 +249,7 @@ def evaluate_pose(
                 f"{seq.path}: {len(seq)} frames, fewer than one {snippet}-frame snippet"
             )
         result, panel = _sequence_pose(
-            model, seq, model_params, snippet, params.eval.batch_size, steps
+            model, seq, model_params, scene, snippet, params.eval.batch_size, steps
         )
         out["sequences"][name] = result
         panels.append(panel)
