@@ -218,6 +218,7 @@ stages:
         - src/thermodepth/evaluation/__init__.py
         - src/thermodepth/evaluation/common.py
         - src/thermodepth/evaluation/pose.py
+        - src/thermodepth/evaluation/two_view.py
         - src/thermodepth/metric_keys.py
         - src/thermodepth/vivid.py
         - src/thermodepth/predict.py

@@ -20,8 +20,9 @@ measured in this one run. The 1-minute load average is printed: on a shared mach
 absolute numbers move with the load, the ratios much less.
 
 ``--accuracy`` (needs ``--processed``): mean AbsRel per Table-I test group of eager, ONNX and
-int8 on up to ``--accuracy-frames`` frames per group, at the checkpoint's resolution, scored
-by :func:`thermodepth.metrics.depth_errors` as the eval stage does.
+int8 on up to ``--accuracy-frames`` frames per group, at the checkpoint's resolution (or
+``--accuracy-size``, which also sets the size of the int8 calibration frames), scored by
+:func:`thermodepth.metrics.depth_errors` as the eval stage does.
 
 Usage::
 
@@ -143,26 +144,32 @@ def accuracy(
     processed: Path,
     scene: str,
     limit: int,
+    size: tuple[int, int],
 ) -> None:
-    """Mean AbsRel per test group: eager vs each ONNX variant, on the same frames."""
+    """Mean AbsRel per test group: eager vs each ONNX variant, on the same frames, every
+    network run at ``size`` (the fully convolutional network runs at any multiple of 8)."""
     from thermodepth.data.layout import read_split
     from thermodepth.data.processed import load_sequence
     from thermodepth.metrics import NoValidPixelsError, depth_errors
     from thermodepth.predict import predict_depth
     from thermodepth.vivid import depth_groups
 
+    at_size = dataclasses.replace(
+        params, train=dataclasses.replace(params.train, height=size[0], width=size[1])
+    )
+
     def eager(raws: np.ndarray) -> np.ndarray:
-        return predict_depth(model, raws, params, batch_size=len(raws))
+        return predict_depth(model, raws, at_size, batch_size=len(raws))
 
     def at_model_size(run: Callable[[np.ndarray], np.ndarray]) -> Callable[..., np.ndarray]:
-        size = (params.train.height, params.train.width)
         return lambda raws: run(np.stack([resize_thermal(f, *size) for f in raws]))
 
     runners: dict[str, Callable[[np.ndarray], np.ndarray]] = {"eager": eager}
     for name, content in variants.items():
         runners[name] = at_model_size(onnx_runner(content, 1, "all"))
     lo, cap = params.eval.min_depth, params.eval.max_depth[scene]
-    print(f"\naccuracy ({scene}, checkpoint resolution {params.train.height}x{params.train.width})")
+    trained = f"{params.train.height}x{params.train.width}"
+    print(f"\naccuracy ({scene}, network run at {size[0]}x{size[1]}, trained at {trained})")
     print(
         f"{'group':<14} {'frames':>6} " + " ".join(f"{n:>12}" for n in runners) + "   rel. to eager"
     )
@@ -209,9 +216,19 @@ def main() -> None:
     )
     parser.add_argument("--accuracy", action="store_true")
     parser.add_argument("--accuracy-frames", type=int, default=300, help="per test group")
+    parser.add_argument(
+        "--accuracy-size",
+        default=None,
+        help="HxW the networks run at for --accuracy, and the int8 calibration frames' size "
+        "(default: the checkpoint's training resolution)",
+    )
     args = parser.parse_args()
 
     model, params = load_network(args.checkpoint)
+    run_size = (params.train.height, params.train.width)
+    if args.accuracy_size:
+        rh, rw = (int(v) for v in args.accuracy_size.split("x"))
+        run_size = (rh, rw)
     wanted = args.variants.split(",")
     float_model = build_onnx(model, params).SerializeToString()
     models = {"onnx": float_model}
@@ -221,7 +238,7 @@ def main() -> None:
             args.processed,
             args.scene,
             args.calibration_frames,
-            (params.train.height, params.train.width),
+            run_size,
         )
         int8 = quantize_int8(build_onnx(model, params), calib)
         models["onnx-int8"] = int8.SerializeToString()
@@ -238,6 +255,7 @@ def main() -> None:
             args.processed,
             args.scene,
             args.accuracy_frames,
+            run_size,
         )
 
     load = os.getloadavg()[0]

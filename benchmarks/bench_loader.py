@@ -9,7 +9,7 @@ Four numbers, measured in one run, single-threaded (shared 2-core machines):
   sample (``mapping.method`` on the raw group, TCTR + CLAHE): what the cache saves;
 - ``loader (augment_then_map)``: upstream's order, the augmented raw group (training size)
   mapped per sample with the map stage's function
-  (:class:`~thermodepth.training.dataset.GroupMapping`);
+  (:class:`~thermodepth.mapping.GroupMapping`);
 - ``train step``: samples/s one :func:`thermodepth.training.loop.train_step` consumes (batch
   ``train.batch_size`` at ``train.height × train.width``, forward + backward + Adam).
 
@@ -36,13 +36,9 @@ import torch
 
 from thermodepth.data import layout
 from thermodepth.mapcache import open_cache, write_cache
+from thermodepth.mapping import GroupMapping
 from thermodepth.params import Params, load_params
-from thermodepth.training.dataset import (
-    Augmentation,
-    GroupDataset,
-    GroupMapping,
-    processed_sequences,
-)
+from thermodepth.training.dataset import Augmentation, GroupDataset, processed_sequences
 from thermodepth.training.loop import train_step
 
 

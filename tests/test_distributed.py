@@ -30,6 +30,7 @@ from conftest import make_processed_vivid, tiny_train_params, train_stage_comman
 from thermodepth import config
 from thermodepth.checkpoint import load_checkpoint
 from thermodepth.mapcache import open_cache, write_cache
+from thermodepth.mapping import GroupMapping
 from thermodepth.models import DepthPoseNet, record_bn_batch_stats
 from thermodepth.params import Params
 from thermodepth.stage import StageError
@@ -265,7 +266,7 @@ def _shard_reference(
         params.model.input_units,
         seed=tp.seed,
         loss_image_order=tp.loss_image_order,
-        mapper=ds.GroupMapping.from_params(params.mapping, SCENE),
+        mapper=GroupMapping.from_params(params.mapping, SCENE),
     )
     seed_everything(tp.seed)
     model, optimizer = _make_model(one, torch.device("cpu"))

@@ -27,7 +27,7 @@ from thermodepth.checkpoint import load_checkpoint, load_model
 from thermodepth.data.preprocess import raw_to_input
 from thermodepth.data.processed import load_sequence
 from thermodepth.mapcache import open_cache, write_cache
-from thermodepth.mapping import map_group
+from thermodepth.mapping import GroupMapping, map_group
 from thermodepth.params import Params
 from thermodepth.training import dataset as ds
 from thermodepth.training.loop import TrainPaths, train
@@ -285,7 +285,7 @@ def _ordered_dataset(
     data: tuple[Path, Path], params: Params, order: str, **kw: Any
 ) -> ds.GroupDataset:
     mapper = (
-        ds.GroupMapping.from_params(params.mapping, SCENE) if order != "map_then_augment" else None
+        GroupMapping.from_params(params.mapping, SCENE) if order != "map_then_augment" else None
     )
     return _dataset(data, params, loss_image_order=order, mapper=mapper, **kw)
 
@@ -300,7 +300,7 @@ def _group_raw(data: tuple[Path, Path], index: int) -> np.ndarray:
 def test_group_mapping_is_the_map_stage_mapping(
     data: tuple[Path, Path], tiny_params: Params
 ) -> None:
-    mapping = ds.GroupMapping.from_params(tiny_params.mapping, SCENE)
+    mapping = GroupMapping.from_params(tiny_params.mapping, SCENE)
     assert mapping.clip_limit == tiny_params.mapping.clip_limit[SCENE]
     cache = open_cache(data[1])
     for g in range(cache.groups(TRAIN_SEQ).shape[0]):

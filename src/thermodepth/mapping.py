@@ -44,10 +44,13 @@ demonstrate it), ``tctr`` (TCTR without LDE), ``tctr_lde`` (the paper).
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Literal
 
 import cv2
 import numpy as np
+
+from thermodepth.params import MappingParams
 
 MappingMethod = Literal["tctr_lde", "tctr", "raw", "local_window", "per_frame"]
 
@@ -359,6 +362,34 @@ def apply_method(
             f"unknown mapping method {method!r} (known: {', '.join(METHODS)})"
         ) from None
     return fn(frames, n_bins, clip_limit, tile_grid)
+
+
+Mapper = Callable[[np.ndarray], np.ndarray]
+"""On-the-fly mapping: raw group uint16 ``[L, H, W]`` → uint8 ``[L, H, W]``."""
+
+
+@dataclass(frozen=True)
+class GroupMapping:
+    """The map stage's mapping of one scene type, as a :data:`Mapper`.
+
+    Same function (:func:`apply_method`) and parameters as
+    :func:`thermodepth.mapcache.write_cache`: ``mapping.method``, ``n_bins``, this scene's
+    ``clip_limit`` and ``tile_grid``, so the two loss-image orders differ only in the order.
+    """
+
+    method: str
+    n_bins: int
+    clip_limit: float
+    tile_grid: int
+
+    @classmethod
+    def from_params(cls, params: MappingParams, scene: str) -> GroupMapping:
+        """The mapping of ``scene`` (``indoor``/``outdoor``) from the ``mapping`` section."""
+        return cls(params.method, params.n_bins, params.clip_for(scene), params.tile_grid)
+
+    def __call__(self, raw: np.ndarray) -> np.ndarray:
+        """Raw group ``[L, H, W]`` (uint16) → mapped uint8 ``[L, H, W]``."""
+        return apply_method(raw, self.method, self.n_bins, self.clip_limit, self.tile_grid)
 
 
 def apply_method_float(

@@ -185,7 +185,9 @@ def _pose_verdicts(seqs: dict[str, Any]) -> list[str]:
             )
         if ORB_ESSENTIAL in base:
             failed = base[ORB_ESSENTIAL]["failed_fraction"]
-            parts.append(f"ORB failed on {100 * failed:.0f}% of the pairs (scored by its last pose)")
+            parts.append(
+                f"ORB failed on {100 * failed:.0f}% of the pairs (scored by its last pose)"
+            )
         negative = s.get("negative_scale_fraction", 0.0)
         if negative > 0:  # its ATE there was bought by flipping the prediction
             parts.append(f"negative ATE scale in {100 * negative:.0f}% of the snippets")

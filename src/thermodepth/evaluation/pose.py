@@ -27,6 +27,7 @@ from thermodepth.data.splits import known_sequence
 from thermodepth.evaluation.common import load_evaluated, method_info, run_params
 from thermodepth.evaluation.two_view import mapped_pair_poses
 from thermodepth.fileio import write_json
+from thermodepth.mapping import GroupMapping
 from thermodepth.metric_keys import ALIGNMENT_CV, CONSTANT_VELOCITY, ORB_ESSENTIAL
 from thermodepth.metrics import align_trajectory, rotation_angle, snippet_summary
 from thermodepth.params import Params
@@ -41,7 +42,6 @@ from thermodepth.predict import (
     snippet_pairs,
 )
 from thermodepth.rotation_alignment import estimate_rotation
-from thermodepth.training.dataset import GroupMapping
 from thermodepth.vivid import POSE_LABELS, POSE_SEQUENCES
 from thermodepth.viz import TrajectoryPanel, save_trajectory_figure
 

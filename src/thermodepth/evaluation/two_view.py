@@ -11,7 +11,8 @@ length 1 and the snippet's least-squares scale of the ATE (SfMLearner) fits one 
 snippet, as for the networks.
 
 **Failures.** A pair fails when fewer than :data:`MIN_MATCHES` cross-checked matches or fewer
-than :data:`MIN_INLIERS` RANSAC + cheirality inliers remain, or no essential matrix is found.
+than :data:`MIN_INLIERS` RANSAC inliers remain, no essential matrix is found, or no point lies
+in front of both cameras.
 A failed pair takes the last recovered pair's pose (the constant-velocity motion model that
 ORB-SLAM's tracking also falls back on; the identity before the first success), and the share of
 failed pairs is reported next to the ATE/RE (``failed_fraction``).
@@ -37,8 +38,8 @@ import numpy as np
 # border of a 256×320 frame).
 ORB_FEATURES = 1000
 ORB_PATCH = 19
-# A pair with fewer cross-checked matches, or fewer inliers of the essential matrix after
-# recoverPose's cheirality check, is a failure (scored by the last recovered pose).
+# A pair with fewer cross-checked matches, or fewer RANSAC inliers of the essential matrix, is a
+# failure (scored by the last recovered pose).
 MIN_MATCHES = 20
 MIN_INLIERS = 12
 # RANSAC: reprojection threshold (px, at the frames' resolution) and confidence.
@@ -55,7 +56,7 @@ class TwoViewPoses:
             the last recovered one).
         failed: bool ``[N − 1]``.
         matches: int ``[N − 1]`` cross-checked matches of each pair.
-        inliers: int ``[N − 1]`` matches consistent with the recovered pose.
+        inliers: int ``[N − 1]`` RANSAC inliers of the essential matrix.
     """
 
     relative: np.ndarray
@@ -99,10 +100,13 @@ def pair_pose(
         return None, len(matches), 0
     if E is None or E.shape[0] < 3:
         return None, len(matches), 0
-    # Several solutions come stacked [3k, 3]; recoverPose keeps the first one's cheirality.
-    inliers, R, t, _ = cv2.recoverPose(E[:3], a, b, K, mask=mask)
-    if inliers < MIN_INLIERS:
-        return None, len(matches), int(inliers)
+    inliers = int(mask.sum())
+    # Several solutions come stacked [3k, 3]: the first one is decomposed. recoverPose's count
+    # only keeps points nearer than 50 baselines (far points of a short step drop out), so it
+    # decides the decomposition, and the RANSAC inliers decide failure.
+    in_front, R, t, _ = cv2.recoverPose(E[:3], a, b, K, mask=mask.copy())
+    if inliers < MIN_INLIERS or in_front < 1:
+        return None, len(matches), inliers
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = t[:, 0]
@@ -111,7 +115,7 @@ def pair_pose(
 
 def make_orb() -> cv2.ORB:
     """The ORB detector of the baseline (fixed settings above)."""
-    return cv2.ORB_create(nfeatures=ORB_FEATURES, edgeThreshold=ORB_PATCH, patchSize=ORB_PATCH)
+    return cv2.ORB.create(nfeatures=ORB_FEATURES, edgeThreshold=ORB_PATCH, patchSize=ORB_PATCH)
 
 
 def orb_relative_poses(frames: np.ndarray, K: np.ndarray) -> TwoViewPoses:
@@ -144,7 +148,7 @@ def mapped_pair_poses(
         raws: uint16 ``[N, H, W]`` raw frames in time order.
         K: ``[3, 3]`` intrinsics at ``H × W``.
         mapper: callable raw group ``[2, H, W]`` → uint8 ``[2, H, W]`` (the training mapping,
-            :class:`thermodepth.training.dataset.GroupMapping`).
+            :class:`thermodepth.mapping.GroupMapping`).
     """
     raws = np.asarray(raws)
     if raws.ndim != 3 or len(raws) < 2:

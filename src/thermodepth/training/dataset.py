@@ -29,7 +29,7 @@ pure function of the augmented group, so this holds under both orders.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import get_args
@@ -42,41 +42,14 @@ from thermodepth.camera import crop_intrinsics, flip_intrinsics, scale_intrinsic
 from thermodepth.data.preprocess import raw_to_input, resize_thermal
 from thermodepth.data.processed import ProcessedSequence, load_sequence
 from thermodepth.mapcache import MappingCache
-from thermodepth.mapping import apply_method
-from thermodepth.params import InputNormalization, InputUnits, LossImageOrder, MappingParams
+from thermodepth.mapping import Mapper
+from thermodepth.params import InputNormalization, InputUnits, LossImageOrder
 
 # Distinct stream tags so the sampler's and the augmentation's generators never coincide.
 _STREAM_SAMPLER = 1
 _STREAM_AUGMENT = 2
 
 LOSS_IMAGE_ORDERS: tuple[str, ...] = get_args(LossImageOrder)
-
-Mapper = Callable[[np.ndarray], np.ndarray]
-"""On-the-fly mapping: raw group uint16 ``[L, H, W]`` → uint8 ``[L, H, W]``."""
-
-
-@dataclass(frozen=True)
-class GroupMapping:
-    """The map stage's mapping of one scene type, as a :data:`Mapper`.
-
-    Same function (:func:`~thermodepth.mapping.apply_method`) and parameters as
-    :func:`thermodepth.mapcache.write_cache`: ``mapping.method``, ``n_bins``, this scene's
-    ``clip_limit`` and ``tile_grid``, so the two loss-image orders differ only in the order.
-    """
-
-    method: str
-    n_bins: int
-    clip_limit: float
-    tile_grid: int
-
-    @classmethod
-    def from_params(cls, params: MappingParams, scene: str) -> GroupMapping:
-        """The mapping of ``scene`` (``indoor``/``outdoor``) from the ``mapping`` section."""
-        return cls(params.method, params.n_bins, params.clip_for(scene), params.tile_grid)
-
-    def __call__(self, raw: np.ndarray) -> np.ndarray:
-        """Raw group ``[L, H, W]`` (uint16) → mapped uint8 ``[L, H, W]``."""
-        return apply_method(raw, self.method, self.n_bins, self.clip_limit, self.tile_grid)
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ from thermodepth.data.units import InputRange, training_input_range
 from thermodepth.fileio import sha256_file, write_json
 from thermodepth.losses import compute_losses, supervised_loss
 from thermodepth.mapcache import MANIFEST, MappingCache, open_cache
+from thermodepth.mapping import GroupMapping
 from thermodepth.models import DepthPoseNet, PoseFrames
 from thermodepth.params import Params
 from thermodepth.predict import resolve_device
@@ -42,7 +43,6 @@ from thermodepth.training import distributed
 from thermodepth.training.dataset import (
     Augmentation,
     GroupDataset,
-    GroupMapping,
     make_loader,
     processed_sequences,
 )
