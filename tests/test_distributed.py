@@ -79,7 +79,13 @@ def _params(world_size: int, **train: Any) -> Params:
     tp = dataclasses.replace(
         base.train, height=40, width=48, epochs=2, distributed=dist_params, **train
     )
-    return dataclasses.replace(base, train=tp)
+    # The static-pixel mask (the default's loss.with_auto_mask) keeps a pixel where a strict
+    # comparison of two photometric errors holds: the loss is discontinuous in the weights, and
+    # the rounding-level difference between DDP's all-reduce and the recomputation below flips
+    # pixels by step 4 (measured: 2.8e-4 relative in the 4th step loss). These tests check the
+    # data-parallel engine, so they run the continuous loss.
+    loss = dataclasses.replace(base.loss, with_auto_mask=False)
+    return dataclasses.replace(base, train=tp, loss=loss)
 
 
 @pytest.fixture(scope="module")
