@@ -20,7 +20,9 @@ from thermodepth.mapping_analysis import (
     entropy_bits,
     make_groups,
     measure,
+    near_ambient_gradient,
     results_table,
+    tail_range_share,
     write_mapping_analysis,
 )
 from thermodepth.params import Params, load_params
@@ -51,8 +53,10 @@ def _plane_group(ref_shift: int) -> GroupData:
 
 def test_warped_change_is_zero_when_the_images_follow_the_gt_motion() -> None:
     group = _plane_group(SHIFT)
-    change, _ = measure(group, group.frames)
+    change, _, near, tail = measure(group, group.frames)
     assert change == pytest.approx(0.0, abs=1e-9)
+    assert math.isnan(near)  # no temperature given
+    assert tail == pytest.approx(tail_range_share(group.frames[1]))
 
 
 def test_warped_change_is_the_mean_residual_over_the_range() -> None:
@@ -61,7 +65,7 @@ def test_warped_change_is_the_mean_residual_over_the_range() -> None:
     (the target itself) by 0. Valid: the first reference loses the SHIFT columns it cannot
     see; mean = 8·n_a / (n_a + n_b), over the group's range (88 − 20 → 80 − 20 here)."""
     group = _plane_group(0)
-    change, _ = measure(group, group.frames)
+    change = measure(group, group.frames)[0]
     n_a, n_b = H * (W - SHIFT), H * W
     span = 80 - 20
     assert change == pytest.approx(4 * SHIFT * n_a / (n_a + n_b) / span, rel=1e-9)
@@ -73,10 +77,45 @@ def test_entropy_bits_analytic() -> None:
     assert entropy_bits(np.arange(256, dtype=np.uint8).reshape(16, 16)) == pytest.approx(8.0)
 
 
+def test_near_ambient_gradient_reads_only_the_near_ambient_pixels() -> None:
+    """Columns 0–7: a ramp of 3 levels per column at ~293 K (the median); columns 8–11: a hot
+    object (330 K) with a ramp of 9 levels per column. Near ambient are the interior columns
+    1–7: gradient 3 in 1–6, and column 7's central difference spans the edge, (172 − 18) / 2."""
+    h, w = 6, 12
+    cols = np.arange(w)
+    image = np.tile(np.where(cols < 8, 3 * cols, 100 + 9 * cols), (h, 1)).astype(np.uint8)
+    temperature = np.tile(np.where(cols < 8, 293.0 + 0.1 * cols, 330.0), (h, 1))
+    edge = (172 - 18) / 2
+    expected = math.sqrt((6 * 3**2 + edge**2) / 7)
+    assert near_ambient_gradient(image, temperature, band=3.0) == pytest.approx(expected)
+    # a band that takes in the hot object too also averages its ramp (9) and the edge (col 8)
+    wide = near_ambient_gradient(image, temperature, band=50.0)
+    expected_wide = math.sqrt((6 * 3**2 + edge**2 + ((100 + 81 - 21) / 2) ** 2 + 2 * 9**2) / 10)
+    assert wide == pytest.approx(expected_wide)
+    # no pixel within 0.01 K of the median of a steep temperature ramp: NaN
+    assert math.isnan(near_ambient_gradient(image, np.tile(10.0 * cols, (h, 1)), band=0.01))
+
+
+def test_tail_range_share_analytic() -> None:
+    """999 pixels spread 0..100 and one hot pixel at 255: the top 1 % (10 pixels) holds the
+    jump from ~99 to 255, so the tails take ~61 % of the range; a uniform ramp ~2 %."""
+    spread = np.append(np.linspace(0, 100, 999), 255.0)
+    share = tail_range_share(spread)
+    q_lo, q_hi = np.quantile(spread, [0.01, 0.99])
+    assert share == pytest.approx(1 - (q_hi - q_lo) / 255.0)
+    assert 0.55 < share < 0.65
+    assert tail_range_share(np.linspace(0, 255, 1000)) == pytest.approx(0.02, abs=1e-3)
+    assert math.isnan(tail_range_share(np.full((4, 4), 7)))
+
+
 def test_results_table_recomputes_mean_worst_and_entropy() -> None:
-    results = {"raw": {"indoor": [(0.01, 3.0), (float("nan"), 5.0), (0.03, 4.0)]}}
+    nan = float("nan")
+    results = {
+        "raw": {"indoor": [(0.01, 3.0, 2.0, 0.1), (nan, 5.0, nan, 0.2), (0.03, 4.0, 4.0, 0.3)]}
+    }
     lines = results_table(results).splitlines()
-    assert lines[2] == "| `raw` | indoor | 3 | 2.00 | 3.00 | 4.00 |"  # NaN: no valid warp
+    # NaN: no valid warp / no near-ambient pixel, left out of the means
+    assert lines[2] == "| `raw` | indoor | 3 | 2.00 | 3.00 | 4.00 | 3.00 | 20.0 |"
 
 
 def _tiny_params() -> Params:
@@ -129,11 +168,16 @@ def test_analyse_numbers_match_an_independent_recomputation() -> None:
                 mapped = apply_method(
                     group.frames, method, m.n_bins, m.clip_for(scene), m.tile_grid
                 )
-                change, ent = analysis.results[method][scene][i]
+                change, ent, near, tail = analysis.results[method][scene][i]
                 assert ent == pytest.approx(_entropy_by_unique(mapped[1]), abs=1e-12)
                 assert math.isnan(change) or 0.0 <= change <= 1.0
+                assert group.temperature is not None
+                assert near == pytest.approx(
+                    near_ambient_gradient(mapped[1], group.temperature[1]), nan_ok=True
+                )
+                assert tail == pytest.approx(tail_range_share(mapped[1]))
     # the figure shows the indoor group with the largest per-frame warped change
-    indoor = [c for c, _ in analysis.results["per_frame"]["indoor"]]
+    indoor = [v[0] for v in analysis.results["per_frame"]["indoor"]]
     assert analysis.shown is not None and analysis.shown.name == "indoor_robust_dark"
     assert analysis.shown_clip == m.clip_for("indoor")
     groups = make_groups("indoor_robust_dark", params.synth, m, params.extract.min_speed, 2)

@@ -13,6 +13,13 @@ pixels of the target frame (GT depth > 0, visible and not occluded in the refere
   no contrast changes little).
 * ``entropy``: Shannon entropy of the target's 8-bit histogram (bits; information; higher is
   better, 8 at most).
+* ``near-ambient gradient``: RMS gradient magnitude of the mapped target (grey levels per
+  pixel, central differences) over the pixels whose scene temperature lies within
+  :data:`NEAR_AMBIENT_K` of the frame's median: the detail left to the bulk of the scene, which
+  sits within a few kelvin of ambient (the paper's Sec. III). Higher is more information there.
+* ``tail share``: the share of the target's grey-level range taken by its hottest and coldest
+  :data:`TAIL_FRACTION` of pixels, ``1 − (q(1 − f) − q(f)) / (max − min)``: how far a few
+  hot or cold objects stretch the range the rest of the scene has to share.
 
 Writes the figure (one group shown in every mapping, plain and GT-warped differences) and the
 table of those numbers (Markdown). docs/mapping.md explains how to read them.
@@ -54,8 +61,15 @@ NUM_GROUPS = 8  # groups measured per sequence (spread over the rendered frames)
 # GT depth by more than this (Eq. (6)'s normalized difference).
 OCCLUSION_DIFF = 0.02
 
-# Per method and scene type: ``(warped change, entropy)`` of each measured group.
-Results = dict[str, dict[str, list[tuple[float, float]]]]
+# The near-ambient band (K, either side of the frame's median scene temperature) and the tail
+# fraction (each side) of the two range measures above.
+NEAR_AMBIENT_K = 3.0
+TAIL_FRACTION = 0.01
+
+# Per method and scene type: ``(warped change, entropy, near-ambient gradient, tail share)`` of
+# each measured group.
+Measures = tuple[float, float, float, float]
+Results = dict[str, dict[str, list[Measures]]]
 
 
 @dataclass
@@ -67,6 +81,7 @@ class GroupData:
     depth: np.ndarray  # float32 [L, H, W]
     poses: np.ndarray  # float64 [L, 3, 4]
     K: np.ndarray  # float64 [3, 3]
+    temperature: np.ndarray | None = None  # float32 [L, H, W] scene temperature (K)
 
 
 @dataclass
@@ -95,7 +110,14 @@ def make_groups(
         raise ValueError(f"{name}: {len(kept)} kept frames are too few for one group")
     picks = rows[np.linspace(0, len(rows) - 1, min(num_groups, len(rows))).astype(int)]
     return [
-        GroupData(name, seq.frames[kept[r]], seq.depth[kept[r]], seq.poses[kept[r]], seq.K)
+        GroupData(
+            name,
+            seq.frames[kept[r]],
+            seq.depth[kept[r]],
+            seq.poses[kept[r]],
+            seq.K,
+            seq.temperature[kept[r]],
+        )
         for r in picks
     ]
 
@@ -131,10 +153,37 @@ def entropy_bits(image: np.ndarray) -> float:
     return float(-(p * np.log2(p)).sum())
 
 
-def measure(group: GroupData, mapped: np.ndarray) -> tuple[float, float]:
-    """``(warped change, entropy)`` of one mapped group ``[L, H, W]`` (see the module doc).
+def near_ambient_gradient(
+    image: np.ndarray, temperature: np.ndarray, band: float = NEAR_AMBIENT_K
+) -> float:
+    """RMS gradient magnitude (levels per pixel) of ``image [H, W]`` over the interior pixels
+    whose ``temperature [H, W]`` is within ``band`` K of its median; NaN when there are none."""
+    img = image.astype(np.float64)
+    gx = 0.5 * (img[1:-1, 2:] - img[1:-1, :-2])
+    gy = 0.5 * (img[2:, 1:-1] - img[:-2, 1:-1])
+    t = temperature.astype(np.float64)
+    near = np.abs(t - np.median(t))[1:-1, 1:-1] <= band
+    if not near.any():
+        return float("nan")
+    return float(np.sqrt(np.mean((gx**2 + gy**2)[near])))
 
-    The warped change is NaN when no pixel has a valid GT warp or the group has no range.
+
+def tail_range_share(image: np.ndarray, tail: float = TAIL_FRACTION) -> float:
+    """Share of ``image``'s value range outside its ``[tail, 1 − tail]`` quantiles; NaN for a
+    constant image."""
+    lo, hi = float(image.min()), float(image.max())
+    if hi == lo:
+        return float("nan")
+    q_lo, q_hi = np.quantile(image.astype(np.float64), [tail, 1.0 - tail])
+    return float(1.0 - (q_hi - q_lo) / (hi - lo))
+
+
+def measure(group: GroupData, mapped: np.ndarray) -> Measures:
+    """``(warped change, entropy, near-ambient gradient, tail share)`` of one mapped group
+    ``[L, H, W]`` (see the module doc), all on the target frame.
+
+    The warped change is NaN when no pixel has a valid GT warp or the group has no range; the
+    near-ambient gradient is NaN without the group's temperature.
     """
     tgt = len(group.frames) // 2
     span = float(mapped.max()) - float(mapped.min())
@@ -146,9 +195,13 @@ def measure(group: GroupData, mapped: np.ndarray) -> tuple[float, float]:
         warped, valid = warp_to_target(group, mapped.astype(np.float64), ref)
         warped_sum += float(np.abs(target - warped)[valid].sum())
         count += int(valid.sum())
-    if count == 0 or span == 0:
-        return float("nan"), entropy_bits(mapped[tgt])
-    return warped_sum / count / span, entropy_bits(mapped[tgt])
+    change = float("nan") if count == 0 or span == 0 else warped_sum / count / span
+    near = (
+        float("nan")
+        if group.temperature is None
+        else near_ambient_gradient(mapped[tgt], group.temperature[tgt])
+    )
+    return change, entropy_bits(mapped[tgt]), near, tail_range_share(mapped[tgt])
 
 
 def analyse(
@@ -182,15 +235,17 @@ def results_table(results: Results) -> str:
     """Markdown table: per method and scene type, mean (and worst) over the groups."""
     lines = [
         "| method | scene | groups | warped change, mean (% of range) | worst group (%) "
-        "| entropy (bits) |",
-        "|---|---|---|---|---|---|",
+        f"| entropy (bits) | near-ambient gradient (levels/px, ±{NEAR_AMBIENT_K:g} K) "
+        f"| tail share of range (hottest + coldest {100 * TAIL_FRACTION:g} %, %) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for method, per_scene in results.items():
         for scene, values in per_scene.items():
-            change, ent = np.asarray(values).T
+            change, ent, near, tail = np.asarray(values).T
             lines.append(
                 f"| `{method}` | {scene} | {len(values)} | {100 * np.nanmean(change):.2f} "
-                f"| {100 * np.nanmax(change):.2f} | {np.mean(ent):.2f} |"
+                f"| {100 * np.nanmax(change):.2f} | {np.mean(ent):.2f} "
+                f"| {np.nanmean(near):.2f} | {100 * np.nanmean(tail):.1f} |"
             )
     return "\n".join(lines)
 
