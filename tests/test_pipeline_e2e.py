@@ -145,16 +145,20 @@ def _run_profile(project: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 def test_run_profile_trains_and_reports_beside_the_pipeline(project: Path) -> None:
-    """tools/run_profile.py: its own params, checkpoints, metrics and tables; DVC untouched."""
-    (project / "seed1.yaml").write_text("train:\n  seed: 1\n")
+    """tools/run_profile.py: its own params, mapping caches (the profile changes the mapping),
+    checkpoints, metrics and tables; DVC untouched."""
+    (project / "seed1.yaml").write_text("train:\n  seed: 1\nmapping:\n  n_bins: 20\n")
     results = project / "docs" / "results_seed1.md"
     proc = _run_profile(
         project, "seed1.yaml", "--out", "runs/seed1", "--results", str(results), "--parallel"
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     run = project / "runs" / "seed1"
-    assert yaml.safe_load((run / "params.yaml").read_text())["train"]["seed"] == 1
+    stored = yaml.safe_load((run / "params.yaml").read_text())
+    assert stored["train"]["seed"] == 1 and stored["mapping"]["n_bins"] == 20
     for scene in ("indoor", "outdoor"):
+        manifest = json.loads((run / "mapped" / scene / "manifest.json").read_text())
+        assert manifest["n_bins"] == 20, manifest  # its own cache, not data/mapped
         assert (run / "checkpoints" / scene / "last.pt").is_file()
         depth = json.loads((run / "metrics" / f"depth_{scene}.json").read_text())
         assert depth["groups"], depth
@@ -167,8 +171,8 @@ def test_run_profile_trains_and_reports_beside_the_pipeline(project: Path) -> No
 
 
 def test_run_profile_refuses_a_profile_that_changes_the_data(project: Path) -> None:
-    (project / "bins.yaml").write_text("mapping:\n  n_bins: 20\n")
-    proc = _run_profile(project, "bins.yaml", "--out", "runs/bins")
+    (project / "size.yaml").write_text("extract:\n  height: 128\n")
+    proc = _run_profile(project, "size.yaml", "--out", "runs/size")
     assert proc.returncode != 0
-    assert "changes mapping (the data itself)" in proc.stderr
-    assert not (project / "runs" / "bins").exists()
+    assert "changes extract (the data itself)" in proc.stderr
+    assert not (project / "runs" / "size").exists()

@@ -11,8 +11,11 @@ workspace are not touched, so ``dvc status`` stays clean. Training resumes from
 ``<out>/checkpoints`` like the train stage. ``--parallel`` trains the scenes at the same time
 (one thread each: the 2-core default). MLflow logs to the project's store as usual.
 
-A profile that changes ``synth``, ``extract`` or ``mapping`` needs other data: it is refused (run
-it as a DVC experiment, ``dvc exp run $(python tools/apply_profile.py PROFILE --exp-args)``).
+A profile that changes ``mapping`` (e.g. the mapping ablation, ``mapping.method: raw``) gets its
+own mapping caches: ``pipeline/map_groups.py`` writes them to ``<out>/mapped/<scene>`` from the
+workspace's ``data/processed`` and the merged params, and training reads those. A profile that
+changes ``synth`` or ``extract`` needs other processed data: it is refused (run it as a DVC
+experiment, ``dvc exp run $(python tools/apply_profile.py PROFILE --exp-args)``).
 
     python tools/run_profile.py profiles/cpu-long.yaml --parallel --results docs/results_cpu_long.md
 
@@ -35,12 +38,13 @@ from thermodepth.params import SCENE_TYPES, params_from_dict
 from thermodepth.report import write_report
 from thermodepth.stage import StageError, run_stage
 
-DATA_SECTIONS = ("synth", "extract", "mapping")  # sections that change the data, not the model
+DATA_SECTIONS = ("synth", "extract")  # sections that change the processed data, not the model
 ROOT = Path(__file__).resolve().parents[1]
 
 
 # stage script and figure name of each step; its metrics and log are <step>_<scene>
-STEPS = {"train": ("train.py", "train"), "depth": ("eval_depth.py", "depth"),
+STEPS = {"map": ("map_groups.py", ""), "train": ("train.py", "train"),
+         "depth": ("eval_depth.py", "depth"),
          "pose": ("eval_pose.py", "trajectory")}  # fmt: skip
 
 
@@ -82,11 +86,14 @@ def main() -> None:
     merged = apply_overlay(load_yaml_file(args.params, "params file"), overlay)
     params_from_dict(merged, source=str(args.profile))  # validate before anything runs
     processed = args.data / "processed"
-    for path in [processed] + [args.data / "mapped" / s for s in args.scenes]:
+    out = args.out or Path("runs") / args.profile.stem
+    own_maps = "mapping" in overlay  # the profile's own mapping caches, under <out>/mapped
+    mapped = out / "mapped" if own_maps else args.data / "mapped"
+    needed = [processed] + ([] if own_maps else [mapped / s for s in args.scenes])
+    for path in needed:
         if not path.is_dir():
             raise StageError(f"{path}: missing; run `make repro` first (it builds the data)")
 
-    out = args.out or Path("runs") / args.profile.stem
     (out / "metrics").mkdir(parents=True, exist_ok=True)
     figures = args.figures or out / "figures"
     figures.mkdir(parents=True, exist_ok=True)
@@ -97,8 +104,13 @@ def main() -> None:
     def stage(step: str, scene: str) -> dict[str, list[str]]:
         """``{"<step>_<scene>": command line}`` of one stage script with the merged params."""
         script, figure = STEPS[step]
-        inputs = [str(processed)] + ([str(args.data / "mapped" / scene)] if step == "train" else [])
         name = f"{step}_{scene}"
+        if step == "map":
+            return {name: [
+                sys.executable, str(ROOT / "pipeline" / script), str(processed),
+                str(mapped / scene), "--scene", scene, "--params", str(params_file),
+            ]}  # fmt: skip
+        inputs = [str(processed)] + ([str(mapped / scene)] if step == "train" else [])
         return {name: [
             sys.executable, str(ROOT / "pipeline" / script), *inputs,
             str(out / "checkpoints" / scene), "--scene", scene, "--params", str(params_file),
@@ -106,6 +118,9 @@ def main() -> None:
             "--figure", str(figures / f"{figure}_{scene}.png"),
         ]}  # fmt: skip
 
+    if own_maps:
+        for s in args.scenes:
+            _run(stage("map", s), out / "logs")
     trains = [stage("train", s) for s in args.scenes]
     for batch in [dict(kv for t in trains for kv in t.items())] if args.parallel else trains:
         _run(batch, out / "logs")
