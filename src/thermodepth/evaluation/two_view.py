@@ -101,16 +101,18 @@ def pair_pose(
     if E is None or E.shape[0] < 3:
         return None, len(matches), 0
     inliers = int(mask.sum())
+    if inliers < MIN_INLIERS:
+        return None, len(matches), inliers
     # Several solutions come stacked [3k, 3]: the first one is decomposed. recoverPose's count
     # only keeps points nearer than 50 baselines (far points of a short step drop out), so it
     # decides the decomposition, and the RANSAC inliers decide failure.
     in_front, R, t, _ = cv2.recoverPose(E[:3], a, b, K, mask=mask.copy())
-    if inliers < MIN_INLIERS or in_front < 1:
+    if in_front < 1:
         return None, len(matches), inliers
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = t[:, 0]
-    return T, len(matches), int(inliers)
+    return T, len(matches), inliers
 
 
 def make_orb() -> cv2.ORB:
