@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import yaml
@@ -36,31 +34,11 @@ from thermodepth.config import apply_overlay, load_yaml_file
 from thermodepth.fileio import write_text
 from thermodepth.params import SCENE_TYPES, params_from_dict
 from thermodepth.report import write_report
+from thermodepth.runs import ENV_EXPERIMENT, RunPaths, map_command, run_commands, step_command
 from thermodepth.stage import StageError, run_stage
 
 DATA_SECTIONS = ("synth", "extract")  # sections that change the processed data, not the model
 ROOT = Path(__file__).resolve().parents[1]
-
-
-# stage script and figure name of each step; its metrics and log are <step>_<scene>
-STEPS = {"map": ("map_groups.py", ""), "train": ("train.py", "train"),
-         "depth": ("eval_depth.py", "depth"),
-         "pose": ("eval_pose.py", "trajectory")}  # fmt: skip
-
-
-def _run(commands: dict[str, list[str]], log_dir: Path) -> None:
-    """Run the commands (by name) at the same time, each logging to ``<log_dir>/<name>.log``;
-    raise once all have ended if any failed."""
-    env = os.environ | {"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
-    procs = []
-    for name, cmd in commands.items():
-        log = log_dir / f"{name}.log"
-        print(f"$ {' '.join(cmd[1:])}  (log: {log})", flush=True)
-        with open(log, "w") as fh:
-            procs.append((log, subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env)))
-    failed = [str(log) for log, proc in procs if proc.wait() != 0]
-    if failed:
-        raise StageError(f"{len(failed)} step(s) failed; see {', '.join(failed)}")
 
 
 def main() -> None:
@@ -101,32 +79,23 @@ def main() -> None:
     params_file = out / "params.yaml"
     write_text(params_file, yaml.safe_dump(merged, sort_keys=False))
 
+    paths = RunPaths(ROOT / "pipeline", processed, mapped, out, figures)
+    env = {ENV_EXPERIMENT: args.profile.stem}  # MLflow tag of every run
+
     def stage(step: str, scene: str) -> dict[str, list[str]]:
-        """``{"<step>_<scene>": command line}`` of one stage script with the merged params."""
-        script, figure = STEPS[step]
-        name = f"{step}_{scene}"
-        if step == "map":
-            return {name: [
-                sys.executable, str(ROOT / "pipeline" / script), str(processed),
-                str(mapped / scene), "--scene", scene, "--params", str(params_file),
-            ]}  # fmt: skip
-        inputs = [str(processed)] + ([str(mapped / scene)] if step == "train" else [])
-        return {name: [
-            sys.executable, str(ROOT / "pipeline" / script), *inputs,
-            str(out / "checkpoints" / scene), "--scene", scene, "--params", str(params_file),
-            "--metrics", str(out / "metrics" / f"{name}.json"),
-            "--figure", str(figures / f"{figure}_{scene}.png"),
-        ]}  # fmt: skip
+        """``{"<step>_<scene>": command line}`` of one step."""
+        cmd = map_command(paths, scene) if step == "map" else step_command(step, scene, paths)
+        return {f"{step}_{scene}": cmd}
 
     if own_maps:
         for s in args.scenes:
-            _run(stage("map", s), out / "logs")
+            run_commands(stage("map", s), out / "logs", env)
     trains = [stage("train", s) for s in args.scenes]
     for batch in [dict(kv for t in trains for kv in t.items())] if args.parallel else trains:
-        _run(batch, out / "logs")
+        run_commands(batch, out / "logs", env)
     for s in args.scenes:
-        _run(stage("depth", s), out / "logs")
-        _run(stage("pose", s), out / "logs")
+        run_commands(stage("depth", s), out / "logs", env)
+        run_commands(stage("pose", s), out / "logs", env)
     results = args.results or out / "results.md"
     figures_link = os.path.relpath(figures, results.parent)
     write_report(

@@ -44,6 +44,10 @@ ENV_TRACKING_SWITCH = "THERMODEPTH_TRACKING"
 # parent repository, not at the executor's temporary copy (dvc/repo/experiments/queue/base.py).
 ENV_DVC_ROOT = "DVC_ROOT"
 ENV_DVC_EXP_NAME = "DVC_EXP_NAME"
+# The side run a stage belongs to (tools/run_profile.py, tools/ablation.py set it): tag
+# ``thermodepth.experiment``, e.g. ``table3/tctr/seed1``.
+ENV_EXPERIMENT = "THERMODEPTH_EXPERIMENT"
+TAG_EXPERIMENT = "thermodepth.experiment"
 # The source revision an image was built from (Dockerfile build arg REVISION): the image's
 # project copy is no git repository, so this is its commit.
 ENV_REVISION = "THERMODEPTH_REVISION"
@@ -535,8 +539,9 @@ def start_run(
     The store is ``$MLFLOW_TRACKING_URI`` or ``sqlite:///<project_root>/mlflow.db``; new
     experiments keep artifacts in ``<project_root>/mlartifacts/<experiment>`` (local stores).
     ``project_root`` defaults to :func:`find_project_root`. Tags always include the git commit
-    (``mlflow.source.git.commit``) when there is one, and ``dvc.exp_name`` inside a DVC
-    experiment. ``THERMODEPTH_TRACKING=off`` yields a silent no-op run.
+    (``mlflow.source.git.commit``) when there is one, ``dvc.exp_name`` inside a DVC
+    experiment and ``thermodepth.experiment`` = ``$THERMODEPTH_EXPERIMENT`` in a side run.
+    ``THERMODEPTH_TRACKING=off`` yields a silent no-op run.
     """
     root = Path(project_root).resolve() if project_root is not None else find_project_root()
     if os.environ.get(ENV_TRACKING_SWITCH, "").strip().lower() in ("off", "0", "false", "no"):
@@ -548,6 +553,8 @@ def start_run(
             all_tags["mlflow.source.git.commit"] = commit
         if os.environ.get(ENV_DVC_EXP_NAME):
             all_tags["dvc.exp_name"] = os.environ[ENV_DVC_EXP_NAME]
+        if os.environ.get(ENV_EXPERIMENT):
+            all_tags[TAG_EXPERIMENT] = os.environ[ENV_EXPERIMENT]
         # None values (e.g. dvc_lock_hash before the first repro) are left out, not "None"
         all_tags.update({k: v for k, v in (tags or {}).items() if v is not None})
         run = _open(experiment, run_name, root, all_tags)
