@@ -270,6 +270,29 @@ stages:
       - docs/results.md:
           cache: false
 
+  ablation_report:            # Table III on the synthetic benchmark (issue 16): the grid runs beside the
+    cmd: >-                   # pipeline (`python tools/ablation.py ablations/table3.yaml`, ~1.5 h on 2 cores),
+      python pipeline/ablation_report.py ablations/table3.yaml ablations/table3.runs.json
+      metrics/mapping_analysis.json docs/results_table3.md docs/figures/ablation_table3.png
+    deps:                     # its gathered results are committed; JSON in, Markdown and a PNG out
+      - pipeline/ablation_report.py
+      - src/thermodepth/ablation.py
+      - src/thermodepth/config.py
+      - src/thermodepth/metric_keys.py
+      - src/thermodepth/vivid.py
+      - src/thermodepth/viz.py
+      - src/thermodepth/fileio.py
+      - src/thermodepth/stage.py
+      - ablations/table3.yaml
+      - ablations/table3.runs.json
+      - metrics/mapping_analysis.json
+    outs:
+      - docs/results_table3.md:
+          cache: false
+    plots:
+      - docs/figures/ablation_table3.png:
+          cache: false
+
   summary:
     cmd: python pipeline/summarize.py metrics metrics/summary.json metrics/timing.json
     deps:
@@ -330,7 +353,9 @@ stages:
           cache: false
 
   mapping_figure:
-    cmd: python pipeline/mapping_figure.py docs/figures/mapping_analysis.png docs/mapping_analysis.md
+    cmd: >-
+      python pipeline/mapping_figure.py docs/figures/mapping_analysis.png docs/mapping_analysis.md
+      --metrics metrics/mapping_analysis.json
     deps:
       - pipeline/mapping_figure.py
       - src/thermodepth/camera.py
@@ -377,6 +402,9 @@ stages:
       - extract.min_speed
     outs:
       - docs/mapping_analysis.md:
+          cache: false
+    metrics:
+      - metrics/mapping_analysis.json:
           cache: false
     plots:
       - docs/figures/mapping_analysis.png:

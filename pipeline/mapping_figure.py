@@ -1,11 +1,13 @@
 """Mapping-figure stage: the mapping analysis on synthetic data, a figure and a table.
 
-``python pipeline/mapping_figure.py <figure.png> <table.md> [--params params.yaml]``
-(dvc.yaml: ``docs/figures/mapping_analysis.png docs/mapping_analysis.md``)
+``python pipeline/mapping_figure.py <figure.png> <table.md> [--metrics <numbers.json>]
+[--params params.yaml]`` (dvc.yaml: ``docs/figures/mapping_analysis.png
+docs/mapping_analysis.md --metrics metrics/mapping_analysis.json``)
 
 Renders a few synthetic sequences in memory (params ``synth``), maps their training groups
 (``mapping``, ``extract.min_speed``) with every method and measures the warped change and the
-entropy of each (``thermodepth.mapping_analysis``).
+entropy of each (``thermodepth.mapping_analysis``). The numbers also go to ``--metrics`` (read by
+the ablation report's verdict, ``pipeline/ablation_report.py``).
 """
 
 from __future__ import annotations
@@ -25,13 +27,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("figure", type=Path, help="figure PNG to write")
     parser.add_argument("table", type=Path, help="Markdown table to write")
+    parser.add_argument("--metrics", type=Path, default=None, help="the numbers as JSON")
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
     args = parser.parse_args()
-    check_disjoint([args.figure, args.table], [args.params])
+    outputs = [args.figure, args.table] + ([args.metrics] if args.metrics else [])
+    check_disjoint(outputs, [args.params])
     torch.set_num_threads(1)  # the numbers must not depend on the machine's core count
-    analysis = write_mapping_analysis(load_params(args.params), args.figure, args.table)
+    analysis = write_mapping_analysis(
+        load_params(args.params), args.figure, args.table, metrics_path=args.metrics
+    )
     print(results_table(analysis.results))
-    print(f"{args.figure}, {args.table}: written")
+    print(f"{', '.join(str(p) for p in outputs)}: written")
 
 
 if __name__ == "__main__":

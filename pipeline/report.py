@@ -13,6 +13,11 @@ from thermodepth.fileio import check_disjoint
 from thermodepth.report import write_report
 from thermodepth.stage import run_stage
 
+SEE_ALSO = (
+    "The paper's ablation (Table III) on this benchmark, over three seeds, with the verdict on "
+    "the paper's claims: [results_table3.md](results_table3.md) (the `ablation_report` stage).",
+)
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -20,7 +25,7 @@ def main() -> None:
     parser.add_argument("out", type=Path, help="markdown file to write")
     args = parser.parse_args()
     check_disjoint([args.out], [args.metrics_dir])
-    print(f"{write_report(args.metrics_dir, args.out)}: written")
+    print(f"{write_report(args.metrics_dir, args.out, see_also=SEE_ALSO)}: written")
 
 
 if __name__ == "__main__":

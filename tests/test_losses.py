@@ -419,3 +419,55 @@ def test_upstream_switches_are_validated_and_differentiable(params: LossParams) 
         return terms.total
 
     assert torch.autograd.gradcheck(fn, (tgt_depth, ref_depth, pose), eps=1e-6, atol=1e-5)
+
+
+@pytest.mark.parametrize("mean_over", ["valid_points", "masked_points"])
+def test_mean_count_over_shards_makes_their_mean_the_global_batch_loss(
+    params: LossParams, mean_over: str
+) -> None:
+    """Data-parallel training: each shard divides its sums by the mean count over the shards
+    (``count_reduce``), so the mean of the shards' losses and gradients is the one-batch masked
+    mean; dividing by each shard's own count (the former DDP behaviour) is not."""
+    p = dataclasses.replace(params, mean_over=mean_over)
+    groups = [shifted_group(shift=s) for s in (1, 3)]  # other motion: other valid counts
+    tgt = torch.cat([g[0] for g in groups])
+    refs = [torch.cat([g[1][i] for g in groups]) for i in range(2)]
+    depth0 = torch.cat([g[2][0] for g in groups]) * (1 + 0.2 * torch.rand(2, 1, 12, 32))
+    poses = [torch.cat([g[3][i] for g in groups]) for i in range(2)]
+    poses_inv = [torch.cat([g[4][i] for g in groups]) for i in range(2)]
+    K = torch.cat([g[5] for g in groups])
+
+    def losses(rows: slice, count_reduce=None):
+        depth = depth0[rows].clone().requires_grad_(True)
+        terms = compute_losses(tgt[rows], [r[rows] for r in refs], [depth], [[depth]] * 2,
+                               [q[rows] for q in poses], [q[rows] for q in poses_inv],
+                               K[rows], p, count_reduce)  # fmt: skip
+        return terms, depth
+
+    full, full_depth = losses(slice(0, 2))
+    full.total.backward()
+    shards = [slice(0, 1), slice(1, 2)]
+    counts = []
+    for rows in shards:  # first pass: each shard's per-term counts (what the all-reduce sums)
+        losses(rows, lambda c: counts.append(c) or c)
+    mean_count = (counts[0] + counts[1]) / 2
+    assert not torch.equal(counts[0], counts[1])  # the shards do differ
+    parts = [losses(rows, lambda c: mean_count) for rows in shards]
+    for key in ("photometric", "geometric", "smoothness", "total"):
+        mean = sum(getattr(t, key) for t, _ in parts) / 2
+        torch.testing.assert_close(mean, getattr(full, key), rtol=1e-6, atol=0, msg=key)
+    (sum(t.total for t, _ in parts) / 2).backward()
+    grad = torch.cat([d.grad for _, d in parts])
+    torch.testing.assert_close(grad, full_depth.grad, rtol=1e-5, atol=1e-9)
+    own = [losses(rows)[0].photometric.detach() for rows in shards]  # each shard's own count
+    gap = float(sum(own) / 2 - full.photometric.detach())
+    assert abs(gap) > 1e-3 * float(full.photometric.detach())
+
+
+def test_count_reduce_identity_changes_nothing(params: LossParams) -> None:
+    tgt, refs, depth, poses, poses_inv, K = shifted_group()
+    noisy = [depth[0] * (1 + 0.2 * torch.rand_like(depth[0]))]
+    plain = compute_losses(tgt, refs, noisy, [noisy, noisy], poses, poses_inv, K, params)
+    same = compute_losses(tgt, refs, noisy, [noisy, noisy], poses, poses_inv, K, params,
+                          lambda c: c)  # fmt: skip
+    torch.testing.assert_close(same.total, plain.total, rtol=1e-7, atol=0)

@@ -4,6 +4,7 @@ a known GT warp, numbers recomputed independently on a tiny synthetic run, the f
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import struct
 from pathlib import Path
@@ -22,6 +23,7 @@ from thermodepth.mapping_analysis import (
     measure,
     near_ambient_gradient,
     results_table,
+    summarize,
     tail_range_share,
     write_mapping_analysis,
 )
@@ -116,6 +118,11 @@ def test_results_table_recomputes_mean_worst_and_entropy() -> None:
     lines = results_table(results).splitlines()
     # NaN: no valid warp / no near-ambient pixel, left out of the means
     assert lines[2] == "| `raw` | indoor | 3 | 2.00 | 3.00 | 4.00 | 3.00 | 20.0 |"
+    numbers = summarize(results)["raw"]["indoor"]  # the metrics file: the same, unrounded
+    assert numbers == pytest.approx({
+        "groups": 3, "warped_change_mean": 0.02, "warped_change_worst": 0.03,
+        "entropy_bits": 4.0, "near_ambient_gradient": 3.0, "tail_share": 0.2,
+    })  # fmt: skip
 
 
 def _tiny_params() -> Params:
@@ -194,7 +201,11 @@ def _png_size(path: Path) -> tuple[int, int]:
 def test_write_mapping_analysis_writes_the_figure_and_the_table(tmp_path: Path) -> None:
     params = _tiny_params()
     figure, table = tmp_path / "fig" / "mapping.png", tmp_path / "doc" / "mapping.md"
-    analysis = write_mapping_analysis(params, figure, table, ("indoor_robust_dark",), num_groups=1)
+    metrics = tmp_path / "metrics" / "mapping.json"
+    analysis = write_mapping_analysis(
+        params, figure, table, ("indoor_robust_dark",), num_groups=1, metrics_path=metrics
+    )
+    assert json.loads(metrics.read_text()) == summarize(analysis.results)
     assert _png_size(figure) == (20 * 72, int(10.5 * 72))  # figsize 20 x 10.5 in at 72 dpi
     text = table.read_text()
     assert text == TABLE_HEADER + results_table(analysis.results) + "\n"

@@ -50,7 +50,7 @@ def _changed_stages(project: Path) -> set[str]:
 def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
     dst = tmp_path_factory.mktemp("project")
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    for folder in ("pipeline", "src", "profiles", "tools"):
+    for folder in ("pipeline", "src", "profiles", "tools", "ablations"):
         shutil.copytree(ROOT / folder, dst / folder, ignore=ignore)
     shutil.copy(ROOT / "dvc.yaml", dst / "dvc.yaml")
     base = yaml.safe_load((ROOT / "params.yaml").read_text())
@@ -176,3 +176,77 @@ def test_run_profile_refuses_a_profile_that_changes_the_data(project: Path) -> N
     assert proc.returncode != 0
     assert "changes extract (the data itself)" in proc.stderr
     assert not (project / "runs" / "size").exists()
+
+
+MINI_GRID = """\
+name: mini
+scenes: [indoor]
+seeds: [0, 1]
+steps: [depth]
+rows:
+  - {name: raw, label: "Base", paper: base, overlay: {mapping: {method: raw}}}
+  - {name: default, label: "Default", paper: "", overlay: {}}
+claims:
+  - {text: "Base > default", better: default, worse: raw}
+"""
+
+
+def _ablation(project: Path, *args: str) -> subprocess.CompletedProcess:
+    env = _env() | {"PYTHONPATH": str(project / "src")}
+    return subprocess.run(
+        [sys.executable, "tools/ablation.py", *args],
+        cwd=project, env=env, capture_output=True, text=True, check=False,
+    )  # fmt: skip
+
+
+def test_ablation_grid_runs_every_cell_tags_mlflow_resumes_and_reports(project: Path) -> None:
+    """tools/ablation.py: one mapping cache per row that changes the mapping, every (row, seed)
+    trained and evaluated, each MLflow run tagged with its cell, a rerun skips what exists, and
+    the report's mean ± std is that of the cells' own metrics files; DVC untouched."""
+    import mlflow
+
+    (project / "mini.yaml").write_text(MINI_GRID)
+    proc = _ablation(project, "mini.yaml", "--jobs", "2")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    runs = project / "runs" / "mini"
+    manifest = json.loads((runs / "raw" / "mapped" / "indoor" / "manifest.json").read_text())
+    assert manifest["method"] == "raw", manifest
+    assert not (runs / "default" / "mapped").exists()  # the workspace's data/mapped
+    abs_rel = {}
+    for row in ("raw", "default"):
+        for seed in (0, 1):
+            cell = runs / row / f"seed{seed}"
+            assert yaml.safe_load((cell / "params.yaml").read_text())["train"]["seed"] == seed
+            depth = json.loads((cell / "metrics" / "depth_indoor.json").read_text())
+            abs_rel[row, seed] = [depth["groups"][g]["ours"]["abs_rel"] for g in depth["groups"]]
+    gathered = json.loads((project / "mini.runs.json").read_text())
+    assert gathered["seeds"]["raw"]["indoor_lit"] == [0, 1]
+    text = (project / "docs" / "results_mini.md").read_text()
+    assert "### Sec. III claims" in text  # the tiny repro's metrics/mapping_analysis.json
+    for row, label in (("raw", "Base"), ("default", "Default")):
+        first = [abs_rel[row, s][0] for s in (0, 1)]  # indoor_lit, the first group
+        mean, std = sum(first) / 2, abs(first[0] - first[1]) / 2**0.5
+        assert f"| {label} | 0, 1 | {mean:.3f} ± {std:.3f} |" in text, text
+    assert "| Base > default | Indoor Well-lit |" in text
+    assert (project / "docs" / "figures" / "ablation_mini.png").stat().st_size > 0
+
+    client = mlflow.MlflowClient(f"sqlite:///{project / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("train_indoor")
+    assert experiment is not None
+    tags = [r.data.tags.get("thermodepth.experiment") for r in client.search_runs(
+        [experiment.experiment_id], max_results=500)]  # fmt: skip
+    for cell in ("mini/raw/seed0", "mini/raw/seed1", "mini/default/seed0", "mini/default/seed1"):
+        assert tags.count(cell) == 2, (cell, tags)  # the training run and the eval_depth run
+
+    metrics = runs / "raw" / "seed1" / "metrics" / "depth_indoor.json"
+    before = metrics.stat().st_mtime_ns
+    again = _ablation(project, "mini.yaml", "--jobs", "2")
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert metrics.stat().st_mtime_ns == before  # finished cells are not rerun
+    assert "train.py" not in again.stdout
+    assert _changed_stages(project) == set()
+
+    (project / "mini.yaml").write_text(MINI_GRID.replace("method: raw", "method: per_frame"))
+    changed = _ablation(project, "mini.yaml")
+    assert changed.returncode != 0
+    assert "this cell was run with other params" in changed.stderr

@@ -130,6 +130,9 @@ def test_write_report_writes_what_render_report_renders(tmp_path: Path) -> None:
     _write_metrics(tmp_path / "metrics")
     out = write_report(tmp_path / "metrics", tmp_path / "docs" / "results.md")
     assert out.read_text() == render_report(tmp_path / "metrics")
+    assert "## See also" not in out.read_text()
+    linked = write_report(tmp_path / "metrics", tmp_path / "r.md", see_also=("[a](a.md)",))
+    assert linked.read_text().endswith("## See also\n\n- [a](a.md)\n")
 
 
 def test_report_without_metrics_is_an_error(tmp_path: Path) -> None:

@@ -1,9 +1,10 @@
-"""Ablation grids (the paper's Table III on the synthetic benchmark): run, gather, report.
+"""Ablation grids (the paper's Table III on the synthetic benchmark): the grid, its results and
+the report.
 
 A grid file (``ablations/table3.yaml``, :class:`Grid`) names rows, each a params overlay (e.g.
 ``mapping.method: raw``), the seeds and the scenes. ``tools/ablation.py GRID`` trains and
 evaluates every (row, seed, scene) cell with the pipeline's own stage scripts
-(:mod:`thermodepth.runs`) into::
+(:func:`thermodepth.runs.plan`, :func:`thermodepth.runs.run_grid`) into::
 
     runs/<grid>/<row>/mapped/<scene>/             mapping cache of a row that changes ``mapping``
     runs/<grid>/<row>/params.yaml                 (that row's params, for the map stage)
@@ -12,15 +13,13 @@ evaluates every (row, seed, scene) cell with the pipeline's own stage scripts
     runs/<grid>/<row>/seed<k>/metrics/{train,depth[,pose]}_<scene>.json
     runs/<grid>/<row>/seed<k>/logs/
 
-and then ``pipeline/ablation_report.py`` (:func:`write_ablation_report`) gathers the depth
-metrics into a Markdown report in Table III's layout (mean ± sample std over the seeds, with the
-``layout_prior`` and ``constant_depth`` baselines and the paper's own numbers for reference), a
-figure (AbsRel per row with the seed spread) and a verdict on the paper's claims, each with its
-margin against the seed spread.
-
-A cell whose metrics exist is not rerun (the stage scripts write atomically, and training resumes
-from its ``last.pt``); a cell whose stored params differ from the grid's is refused, so that a
-report never mixes runs of two grid versions.
+then collects the cells' depth metrics (:func:`gather`) into ``ablations/<grid>.runs.json`` (small,
+committed). The ``ablation_report`` stage (``pipeline/ablation_report.py``,
+:func:`write_ablation_report`) renders that file: Table III's layout per test group (mean ±
+sample std over the seeds, the ``layout_prior`` and ``constant_depth`` baselines, the paper's
+own numbers for reference), a figure (AbsRel per row with the seed spread) and the verdict on
+the paper's claims, each with its margin against the seed spread, beside the Sec. III numbers of
+the ``mapping_figure`` stage (``metrics/mapping_analysis.json``).
 """
 
 from __future__ import annotations
@@ -28,25 +27,29 @@ from __future__ import annotations
 import json
 import math
 import os
-import threading
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import yaml
-from tqdm import tqdm
 
-from thermodepth.config import ParamsError, apply_overlay, from_mapping, load_yaml_file
-from thermodepth.fileio import write_text
+from thermodepth.config import from_mapping, load_yaml_file
+from thermodepth.fileio import write_json, write_text
 from thermodepth.metric_keys import CONSTANT, LAYOUT, OURS
-from thermodepth.params import params_from_dict
-from thermodepth.runs import ENV_EXPERIMENT, RunPaths, map_command, run_commands, step_command
 from thermodepth.stage import StageError
-from thermodepth.vivid import GROUP_LABELS, PAPER_ABLATION, depth_groups
+from thermodepth.vivid import GROUP_LABELS, depth_groups
 
+# The paper's Table III (ablation on the real ViViD outdoor test set, 200 epochs at 256×320):
+# abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3 of Base (raw values in the loss), + TCTR, + LDE
+# (= N_bin 30) and N_bin 20 / 40. Printed beside the rows that name them (``Row.paper``).
+PAPER_ABLATION: dict[str, tuple[float, ...]] = {
+    "base": (0.931, 21.281, 16.025, 0.759, 0.253, 0.489, 0.643),
+    "tctr": (0.111, 0.713, 4.168, 0.153, 0.885, 0.980, 0.994),
+    "tctr_lde": (0.109, 0.703, 4.132, 0.150, 0.887, 0.980, 0.994),
+    "n_bins_20": (0.117, 0.901, 4.363, 0.159, 0.872, 0.976, 0.992),
+    "n_bins_40": (0.112, 0.811, 4.228, 0.155, 0.884, 0.979, 0.993),
+}
 DATA_SECTIONS = ("synth", "extract")  # overlays may not change the processed data
 # Table III's columns: (metrics key, header, lower is better)
 TABLE_COLUMNS: tuple[tuple[str, str, bool], ...] = (
@@ -65,7 +68,7 @@ _BASELINE_RTOL = 1e-6
 class Row:
     """One row of the grid: ``name`` (folder name), ``label`` (table text), ``overlay`` (params
     overlay on params.yaml; ``{}`` is the default) and ``paper`` (key of
-    :data:`thermodepth.vivid.PAPER_ABLATION` printed beside it, or ``""``)."""
+    :data:`PAPER_ABLATION` printed beside it, or ``""``)."""
 
     name: str
     label: str
@@ -131,110 +134,15 @@ class Claim:
     worse: str
 
 
+def seed_dir(out: Path, row: str, seed: int) -> Path:
+    """A cell's folder (both scenes): ``<out>/<row>/seed<seed>``."""
+    return out / row / f"seed{seed}"
+
+
 def load_grid(path: str | Path) -> Grid:
     """Read and validate a grid file (unknown, missing or mistyped keys raise ParamsError)."""
     data = load_yaml_file(path, "ablation grid")
     return from_mapping(Grid, data, source=str(path), prefix="")
-
-
-def _seed_dir(out: Path, row: str, seed: int) -> Path:
-    return out / row / f"seed{seed}"
-
-
-def _write_params(path: Path, params: dict[str, Any]) -> None:
-    """Write a cell's params; refuse if the folder holds a run made with other params."""
-    text = yaml.safe_dump(params, sort_keys=False)
-    if path.exists():
-        if yaml.safe_load(path.read_text()) != params:
-            raise StageError(
-                f"{path}: this cell was run with other params than the grid's now; delete "
-                f"{path.parent} to rerun it (or give the grid another name)"
-            )
-        return
-    write_text(path, text)
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One (row, seed, scene) run of a grid and where it reads and writes."""
-
-    grid: str
-    row: Row
-    seed: int
-    scene: str
-    paths: RunPaths
-    own_mapping: bool
-
-    @property
-    def tag(self) -> str:
-        """MLflow tag ``thermodepth.experiment`` of its runs: ``<grid>/<row>/seed<k>``."""
-        return f"{self.grid}/{self.row.name}/seed{self.seed}"
-
-
-def plan(
-    grid: Grid, base_params: Mapping[str, Any], data: Path, out: Path, pipeline: Path
-) -> list[Cell]:
-    """Validate every cell's params and write them (``params.yaml`` per row and seed).
-
-    Raises StageError for an invalid overlay (before anything trains) or a cell folder holding
-    a run of other params.
-    """
-    cells = []
-    for row in grid.rows:
-        try:
-            row_params = apply_overlay(base_params, row.overlay)
-            params_from_dict(row_params, source=f"row {row.name}")
-        except ParamsError as err:
-            raise StageError(f"grid {grid.name}: {err}") from None
-        own = "mapping" in row.overlay
-        mapped = out / row.name / "mapped" if own else data / "mapped"
-        if own:
-            _write_params(out / row.name / "params.yaml", row_params)
-        for seed in grid.seeds:
-            params = apply_overlay(row_params, {"train": {"seed": seed}})
-            cell_out = _seed_dir(out, row.name, seed)
-            _write_params(cell_out / "params.yaml", params)
-            paths = RunPaths(pipeline, data / "processed", mapped, cell_out, cell_out / "figures")
-            cells += [Cell(grid.name, row, seed, s, paths, own) for s in grid.scenes]
-    return cells
-
-
-def _run_cell(cell: Cell, steps: Sequence[str], map_lock: threading.Lock) -> None:
-    """Map (once per row and scene), train and evaluate one cell; skip what exists."""
-    paths, scene = cell.paths, cell.scene
-    logs = paths.out / "logs"
-    env = {ENV_EXPERIMENT: cell.tag}
-    if cell.own_mapping:
-        with map_lock:
-            if not (paths.mapped / scene / "manifest.json").is_file():
-                row_dir = paths.mapped.parent  # holds the row's params.yaml
-                map_paths = RunPaths(
-                    paths.pipeline, paths.processed, paths.mapped, row_dir, paths.figures
-                )
-                run_commands({f"map_{scene}": map_command(map_paths, scene)}, logs, env)
-    for step in ("train", *steps):
-        if not paths.metrics(step, scene).is_file():
-            run_commands({f"{step}_{scene}": step_command(step, scene, paths)}, logs, env)
-
-
-def run_grid(grid: Grid, cells: Sequence[Cell], jobs: int) -> None:
-    """Run the cells, ``jobs`` at a time (one thread each); raise at the end if any failed."""
-    locks = {(c.row.name, c.scene): threading.Lock() for c in cells}
-    failed: list[str] = []
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = {
-            pool.submit(_run_cell, c, grid.steps, locks[(c.row.name, c.scene)]): c for c in cells
-        }
-        bar = tqdm(as_completed(futures), total=len(futures), desc=f"grid {grid.name}", unit="cell")
-        for future in bar:
-            cell = futures[future]
-            try:
-                future.result()
-            except StageError as err:
-                failed.append(f"{cell.tag} {cell.scene}: {err}")
-                tqdm.write(f"FAILED {cell.tag} {cell.scene}: {err}")
-    if failed:
-        raise StageError(f"{len(failed)} of {len(cells)} cells failed:\n" + "\n".join(failed))
 
 
 # ----------------------------------------------------------------------------------- gathering
@@ -243,28 +151,38 @@ def run_grid(grid: Grid, cells: Sequence[Cell], jobs: int) -> None:
 @dataclass
 class Gathered:
     """Depth metrics of a grid's runs: ``cells[row][group]`` = one metrics dict per seed found
-    (in seed order), ``baselines[group][name]`` the baselines (identical in every cell)."""
+    (in seed order, the seeds in ``seeds[row][group]``), ``baselines[group][name]`` the
+    baselines (identical in every cell); ``val[row][scene]`` the best validation AbsRel of each
+    of those cells' training (``{"seeds": [...], "abs_rel": [...]}``, what ``best_depth.pt`` was
+    chosen on) and ``val_baselines[scene]`` the validation baselines' AbsRel. Stored as
+    ``ablations/<grid>.runs.json``."""
 
+    grid: str
     cells: dict[str, dict[str, list[dict[str, float]]]]
     seeds: dict[str, dict[str, list[int]]]
     baselines: dict[str, dict[str, dict[str, float]]]
+    val: dict[str, dict[str, dict[str, list[float]]]]
+    val_baselines: dict[str, dict[str, float]]
 
 
 def gather(grid: Grid, out: Path) -> Gathered:
-    """Read ``<out>/<row>/seed<k>/metrics/depth_<scene>.json`` of every cell that has one.
+    """Read ``<out>/<row>/seed<k>/metrics/depth_<scene>.json`` of every cell that has one (and
+    its ``train_<scene>.json``, for the validation AbsRel).
 
-    Raises StageError when an existing file is not a depth metrics file, or when two cells'
-    baselines differ (their test frames were not the same).
+    Raises StageError when an existing file is not a depth / training metrics file, or when two
+    cells' baselines differ (their test frames were not the same).
     """
     cells: dict[str, dict[str, list[dict[str, float]]]] = {}
     seeds: dict[str, dict[str, list[int]]] = {}
     baselines: dict[str, dict[str, dict[str, float]]] = {}
+    val: dict[str, dict[str, dict[str, list[float]]]] = {}
+    val_baselines: dict[str, dict[str, float]] = {}
     first: dict[str, Path] = {}
     for row in grid.rows:
-        cells[row.name], seeds[row.name] = {}, {}
+        cells[row.name], seeds[row.name], val[row.name] = {}, {}, {}
         for seed in grid.seeds:
             for scene in grid.scenes:
-                path = _seed_dir(out, row.name, seed) / "metrics" / f"depth_{scene}.json"
+                path = seed_dir(out, row.name, seed) / "metrics" / f"depth_{scene}.json"
                 if not path.is_file():
                     continue
                 try:
@@ -272,6 +190,19 @@ def gather(grid: Grid, out: Path) -> Gathered:
                     found = {g: groups[g] for g in depth_groups(scene)}
                 except (ValueError, KeyError, TypeError) as err:
                     raise StageError(f"{path}: not a depth metrics file ({err!r})") from None
+                train = path.with_name(f"train_{scene}.json")
+                try:
+                    trained = json.loads(train.read_text())
+                    best = float(trained["best"]["abs_rel"])
+                    val_baselines.setdefault(scene, {
+                        LAYOUT: float(trained["layout_prior"]["abs_rel"]),
+                        CONSTANT: float(trained["constant_baseline"]["abs_rel"]),
+                    })  # fmt: skip
+                except (OSError, ValueError, KeyError, TypeError) as err:
+                    raise StageError(f"{train}: not a training metrics file ({err!r})") from None
+                entry_val = val[row.name].setdefault(scene, {"seeds": [], "abs_rel": []})
+                entry_val["seeds"].append(seed)
+                entry_val["abs_rel"].append(best)
                 for group, entry in found.items():
                     cells[row.name].setdefault(group, []).append(entry[OURS])
                     seeds[row.name].setdefault(group, []).append(seed)
@@ -283,7 +214,37 @@ def gather(grid: Grid, out: Path) -> Gathered:
                             f"{path}: its {group} baselines differ from {first[group]}'s: the "
                             "cells were not evaluated on the same frames"
                         )
-    return Gathered(cells, seeds, baselines)
+    return Gathered(grid.name, cells, seeds, baselines, val, val_baselines)
+
+
+def write_gathered(path: str | Path, gathered: Gathered) -> None:
+    write_json(path, asdict(gathered))
+
+
+def read_gathered(path: str | Path, grid: Grid) -> Gathered:
+    """Read a gathered file of ``grid``; raise StageError naming the file when it is not one, or
+    when it is another grid's or holds a row the grid no longer has (stale: rerun the grid)."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+        gathered = Gathered(**data)
+        rows = set(gathered.cells)
+    except FileNotFoundError:
+        raise StageError(f"{path}: missing; run `python tools/ablation.py` on the grid") from None
+    except (ValueError, TypeError, AttributeError) as err:
+        raise StageError(f"{path}: not a gathered ablation file ({err})") from None
+    if gathered.grid != grid.name:
+        raise StageError(f"{path}: results of grid {gathered.grid!r}, not {grid.name!r}")
+    stale = sorted(rows - {r.name for r in grid.rows})
+    if stale:
+        raise StageError(
+            f"{path}: row {stale[0]} is not in grid {grid.name}; rerun tools/ablation.py"
+        )
+    for row in grid.rows:  # a row added to the grid but not run yet shows as missing
+        gathered.cells.setdefault(row.name, {})
+        gathered.seeds.setdefault(row.name, {})
+        gathered.val.setdefault(row.name, {})
+    return gathered
 
 
 def _same_baselines(
@@ -383,6 +344,23 @@ def render_ablation_report(
                     cells = " | ".join(f"{v:.3f}" for v in vals[: len(TABLE_COLUMNS)])
                     lines.append(f"| *Paper (real ViViD): {row.label}* | – | {cells} |")
         lines.append("")
+    lines += [
+        "## Validation AbsRel (best epoch: what each `best_depth.pt` was chosen on)",
+        "",
+        "| Row | " + " | ".join(grid.scenes) + " |",
+        "|" + "|".join(["---"] * (len(grid.scenes) + 1)) + "|",
+    ]
+    for row in grid.rows:
+        entries = [gathered.val[row.name].get(scene) for scene in grid.scenes]
+        texts = [_cell_text(e["abs_rel"]) if e else "–" for e in entries]
+        lines.append(f"| {row.label} | " + " | ".join(texts) + " |")
+    for name, label in BASELINE_ROWS.items():
+        texts = [
+            f"{gathered.val_baselines[s][name]:.3f}" if s in gathered.val_baselines else "–"
+            for s in grid.scenes
+        ]
+        lines.append(f"| {label} | " + " | ".join(texts) + " |")
+    lines.append("")
     if figure:
         lines += [f"![AbsRel per row]({figure})", ""]
     lines += ["## Verdict on the paper's claims", ""]
@@ -449,31 +427,81 @@ def plot_ablation(grid: Grid, gathered: Gathered, path: Path) -> Path:
     return save_figure(fig, path)
 
 
+# Sec. III claims measured by the mapping_figure stage: (claim, measure key, method A, method B)
+# where the claim expects A's value above B's (``metrics/mapping_analysis.json``).
+MAPPING_CLAIMS: tuple[tuple[str, str, str, str], ...] = (
+    ("(a) per-frame normalization breaks temporal consistency", "warped_change_mean",
+     "per_frame", "raw"),
+    ("(a) per-frame normalization breaks temporal consistency (worst group)",
+     "warped_change_worst", "per_frame", "raw"),
+    ("(b) TCTR raises near-ambient information (gradient)", "near_ambient_gradient", "tctr",
+     "raw"),
+    ("(b) TCTR raises information (entropy)", "entropy_bits", "tctr", "raw"),
+    ("(b) TCTR shrinks the range a few hot/cold objects take", "tail_share", "raw", "tctr"),
+)  # fmt: skip
+_MEASURE_UNITS = {
+    "warped_change_mean": ("% of range", 100.0),
+    "warped_change_worst": ("% of range", 100.0),
+    "near_ambient_gradient": ("levels/px", 1.0),
+    "entropy_bits": ("bits", 1.0),
+    "tail_share": ("% of range", 100.0),
+}
+
+
+def render_mapping_claims(mapping: Mapping[str, Any], scenes: Sequence[str]) -> list[str]:
+    """Markdown rows of :data:`MAPPING_CLAIMS` from the mapping_figure stage's numbers: both
+    values and their ratio (deterministic: one render of the synthetic sequences, no seeds)."""
+    lines = [
+        "| Claim | Scene | measure | claimed higher | claimed lower | ratio |",
+        "|---|---|---|---|---|---|",
+    ]
+    for text, key, high, low in MAPPING_CLAIMS:
+        unit, factor = _MEASURE_UNITS[key]
+        for scene in scenes:
+            try:
+                a, b = float(mapping[high][scene][key]), float(mapping[low][scene][key])
+            except (KeyError, TypeError, ValueError):
+                continue
+            ratio = f"{a / b:.2f}×" if b else "–"
+            lines.append(
+                f"| {text} | {scene} | {key} ({unit}) | {factor * a:.2f} (`{high}`) "
+                f"| {factor * b:.2f} (`{low}`) | {ratio} |"
+            )
+    return lines
+
+
 def write_ablation_report(
     grid: Grid,
-    out: Path,
+    gathered: Gathered,
     results: Path,
     figure: Path | None,
     source: str,
+    mapping: Mapping[str, Any] | None = None,
     progress: Callable[[str], None] = print,
-) -> Gathered:
-    """Gather ``out``'s runs and write the report (and figure). Raises StageError when no cell
-    has depth metrics yet."""
-    gathered = gather(grid, out)
+) -> None:
+    """Write the report (and figure) of ``gathered``; ``mapping``: the mapping_figure stage's
+    numbers for the Sec. III claims. Raises StageError when no cell has depth metrics."""
     if not any(gathered.cells[r.name] for r in grid.rows):
-        raise StageError(f"{out}: no depth metrics of grid {grid.name} yet; run it first")
+        raise StageError(f"grid {grid.name}: no depth metrics gathered yet; run it first")
     link = None
     if figure is not None:
         plot_ablation(grid, gathered, figure)
         link = Path(os.path.relpath(figure, results.parent)).as_posix()
         progress(f"{figure}: written")
-    write_text(results, render_ablation_report(grid, gathered, source, link))
+    text = render_ablation_report(grid, gathered, source, link)
+    if mapping is not None:
+        text += (
+            "\n### Sec. III claims (the `mapping_figure` stage, docs/mapping_analysis.md)\n\n"
+            "One render of the analysed synthetic sequences, no training and no seeds: the "
+            "numbers are deterministic, so only their size speaks.\n\n"
+            + "\n".join(render_mapping_claims(mapping, grid.scenes))
+            + "\n"
+        )
+    write_text(results, text)
     progress(f"{results}: written")
-    return gathered
 
 
 __all__ = [
-    "Cell",
     "Claim",
     "Gathered",
     "Grid",
@@ -483,9 +511,11 @@ __all__ = [
     "judge",
     "load_grid",
     "mean_std",
-    "plan",
     "plot_ablation",
+    "read_gathered",
     "render_ablation_report",
-    "run_grid",
+    "render_mapping_claims",
+    "seed_dir",
     "write_ablation_report",
+    "write_gathered",
 ]

@@ -40,7 +40,7 @@ whose valid pixels are fewer than ``loss.min_valid_fraction`` of its pixels is *
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -180,18 +180,21 @@ def smoothness_loss(values: Tensor, img: Tensor) -> Tensor:
 class PairTerms:
     """Eq. (7) and (9) for one ordered pair at one scale.
 
-    ``reconstruction`` and ``geometric`` are scalars; ``valid_pixels`` and ``degenerate`` are
-    0-dim tensors (count of pixels in the mean's denominator; denominator below the threshold).
+    ``reconstruction`` and ``geometric`` are scalars (masked means); ``reconstruction_sum`` and
+    ``geometric_sum`` their numerators; ``valid_pixels`` and ``degenerate`` are 0-dim tensors
+    (count of pixels in the mean's denominator, detached; denominator below the threshold).
     """
 
     reconstruction: Tensor
     geometric: Tensor
     valid_pixels: Tensor
     degenerate: Tensor
+    reconstruction_sum: Tensor
+    geometric_sum: Tensor
 
 
-def _masked_mean(values: Tensor, mask: Tensor, count: Tensor) -> Tensor:
-    return (values * mask).sum() / count.clamp(min=1.0)
+def _mean_denominator(count: Tensor) -> Tensor:
+    return count.clamp(min=1.0)
 
 
 def pair_losses(
@@ -239,13 +242,16 @@ def pair_losses(
     # restricts L_gc to M_sp.
     if params.mean_over == "valid_points":
         count = valid.sum()
-        gc = _masked_mean(g_diff, valid, count)
+        gc_sum = (g_diff * valid).sum()
     else:
         count = mask.sum()
-        gc = _masked_mean(g_diff, mask, count)
-    rec = _masked_mean(pe, mask, count)
+        gc_sum = (g_diff * mask).sum()
+    rec_sum = (pe * mask).sum()
+    denominator = _mean_denominator(count)
     degenerate = count < params.min_valid_fraction * valid.numel()
-    return PairTerms(rec, gc, count.detach(), degenerate)
+    return PairTerms(
+        rec_sum / denominator, gc_sum / denominator, count.detach(), degenerate, rec_sum, gc_sum
+    )
 
 
 @dataclass(frozen=True)
@@ -303,6 +309,7 @@ def compute_losses(
     poses_inv: Sequence[Tensor],
     K: Tensor,
     params: LossParams,
+    count_reduce: Callable[[Tensor], Tensor] | None = None,
 ) -> LossTerms:
     """Total self-supervised loss, Eq. (3), over a target and its references.
 
@@ -317,9 +324,11 @@ def compute_losses(
         poses_inv: per reference ``[B, 6]`` of ``tgt_T_ref`` (= ``net.pose(ref, tgt)``).
         K: ``[B, 3, 3]`` intrinsics at full resolution (after augmentation).
         params: ``loss`` section.
-
-    Returns:
-        :class:`LossTerms`.
+        count_reduce: maps the ``[T]`` pixel counts of the T pair terms (this batch's) to the
+            denominators of their masked means; None: the counts themselves. Data-parallel
+            training passes the mean count over the ranks
+            (:func:`thermodepth.training.distributed.mean_over_ranks`), so that the averaged
+            gradients are those of one process's masked means over the global batch.
 
     Example (with :class:`thermodepth.models.GroupPrediction` ``pred``)::
 
@@ -365,8 +374,14 @@ def compute_losses(
             terms.append(pair_losses(tgt_img, ref_img, d_tgt, d_ref, pose, K, params))
             terms.append(pair_losses(ref_img, tgt_img, d_ref, d_tgt, pose_inv, K, params))
 
-    photometric = torch.stack([t.reconstruction for t in terms]).sum()
-    geometric = torch.stack([t.geometric for t in terms]).sum()
+    if count_reduce is None:
+        photometric = torch.stack([t.reconstruction for t in terms]).sum()
+        geometric = torch.stack([t.geometric for t in terms]).sum()
+    else:
+        counts = torch.stack([t.valid_pixels for t in terms])
+        denominators = _mean_denominator(count_reduce(counts))
+        photometric = (torch.stack([t.reconstruction_sum for t in terms]) / denominators).sum()
+        geometric = (torch.stack([t.geometric_sum for t in terms]) / denominators).sum()
     if params.smoothness == "target_disparity":  # paper Eq. (5)
         smoothness = smoothness_loss(1.0 / tgt_depths[0], tgt_img)
     else:  # "all_depth": the official compute_smooth_loss, depth of every frame, summed

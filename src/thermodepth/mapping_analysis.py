@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from thermodepth.data.extract import select_frames
-from thermodepth.fileio import write_text
+from thermodepth.fileio import write_json, write_text
 from thermodepth.geometry import depth_consistency_warp, relative_pose
 from thermodepth.mapcache import group_positions
 from thermodepth.mapping import METHODS, apply_method, rearrange_group
@@ -231,6 +231,26 @@ def analyse(
     return out
 
 
+def summarize(results: Results) -> dict[str, dict[str, dict[str, float]]]:
+    """Per method and scene type, over the measured groups: ``groups``, ``warped_change_mean``
+    and ``warped_change_worst`` (fractions of the range), ``entropy_bits``,
+    ``near_ambient_gradient`` (levels/px) and ``tail_share`` (fraction): the numbers of the
+    table, as the stage's metrics file (``metrics/mapping_analysis.json``)."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for method, per_scene in results.items():
+        for scene, values in per_scene.items():
+            change, ent, near, tail = np.asarray(values, dtype=np.float64).T
+            out.setdefault(method, {})[scene] = {
+                "groups": len(values),
+                "warped_change_mean": float(np.nanmean(change)),
+                "warped_change_worst": float(np.nanmax(change)),
+                "entropy_bits": float(np.mean(ent)),
+                "near_ambient_gradient": float(np.nanmean(near)),
+                "tail_share": float(np.nanmean(tail)),
+            }
+    return out
+
+
 def results_table(results: Results) -> str:
     """Markdown table: per method and scene type, mean (and worst) over the groups."""
     lines = [
@@ -239,13 +259,12 @@ def results_table(results: Results) -> str:
         f"| tail share of range (hottest + coldest {100 * TAIL_FRACTION:g} %, %) |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for method, per_scene in results.items():
-        for scene, values in per_scene.items():
-            change, ent, near, tail = np.asarray(values).T
+    for method, per_scene in summarize(results).items():
+        for scene, m in per_scene.items():
             lines.append(
-                f"| `{method}` | {scene} | {len(values)} | {100 * np.nanmean(change):.2f} "
-                f"| {100 * np.nanmax(change):.2f} | {np.mean(ent):.2f} "
-                f"| {np.nanmean(near):.2f} | {100 * np.nanmean(tail):.1f} |"
+                f"| `{method}` | {scene} | {m['groups']} | {100 * m['warped_change_mean']:.2f} "
+                f"| {100 * m['warped_change_worst']:.2f} | {m['entropy_bits']:.2f} "
+                f"| {m['near_ambient_gradient']:.2f} | {100 * m['tail_share']:.1f} |"
             )
     return "\n".join(lines)
 
@@ -318,8 +337,10 @@ def write_mapping_analysis(
     table_path: str | Path,
     sequences: tuple[str, ...] = ANALYSED_SEQUENCES,
     num_groups: int = NUM_GROUPS,
+    metrics_path: str | Path | None = None,
 ) -> MappingAnalysis:
-    """Stage ``mapping_figure``: :func:`analyse`, then the figure and the Markdown table.
+    """Stage ``mapping_figure``: :func:`analyse`, then the figure, the Markdown table and (if
+    ``metrics_path``) the :func:`summarize` numbers as JSON.
 
     Raises:
         ValueError: no sequence of :data:`FIGURE_SCENE` among ``sequences`` (nothing to show).
@@ -329,4 +350,6 @@ def write_mapping_analysis(
         raise ValueError(f"mapping analysis: no {FIGURE_SCENE} sequence to show in the figure")
     save_analysis_figure(analysis.shown, params.mapping, analysis.shown_clip, figure_path)
     write_text(table_path, TABLE_HEADER + results_table(analysis.results) + "\n")
+    if metrics_path is not None:
+        write_json(metrics_path, summarize(analysis.results))
     return analysis

@@ -211,12 +211,14 @@ def render_report(
     title: str = "Results",
     source: str = "Written by the `report` stage from `metrics/*.json`; do not edit by hand.",
     figures_dir: str = "figures",
+    see_also: tuple[str, ...] = (),
 ) -> str:
     """Markdown of Tables I and II from ``<metrics_dir>/depth_*.json`` and ``pose_*.json``.
 
     ``title``, ``source`` (the line under the title) and ``figures_dir`` (figure links, relative
     to the markdown file) default to the ``report`` stage's ``docs/results.md``; other runs of the
-    same tables (``tools/run_profile.py``) name their own.
+    same tables (``tools/run_profile.py``) name their own. ``see_also``: Markdown lines of a
+    closing "See also" list (the report stage links the ablation report).
     """
     metrics_dir = Path(metrics_dir)
     depth = _read_metrics(metrics_dir, "depth")
@@ -276,13 +278,15 @@ def render_report(
         f"trajectory_{d['scene']}.png" for d in pose
     ]
     lines += ["## Figures", ""] + [f"![{f}]({figures_dir}/{f})" for f in figures]
+    if see_also:
+        lines += ["", "## See also", ""] + [f"- {item}" for item in see_also]
     return "\n".join(lines) + "\n"
 
 
-def write_report(metrics_dir: str | Path, out_path: str | Path, **labels: str) -> Path:
+def write_report(metrics_dir: str | Path, out_path: str | Path, **labels: Any) -> Path:
     """Stage ``report``: write :func:`render_report` to ``out_path`` atomically.
 
-    ``labels``: ``title``, ``source``, ``figures_dir`` of :func:`render_report`.
+    ``labels``: ``title``, ``source``, ``figures_dir``, ``see_also`` of :func:`render_report`.
     """
     write_text(out_path, render_report(metrics_dir, **labels))
     return Path(out_path)

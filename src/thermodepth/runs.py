@@ -1,5 +1,6 @@
-"""Stage scripts run beside the pipeline: the command lines of ``tools/run_profile.py`` and of
-the ablation grid (``tools/ablation.py``, :mod:`thermodepth.ablation`).
+"""Stage scripts run beside the pipeline: the command lines of ``tools/run_profile.py``, and the
+cells of an ablation grid (``tools/ablation.py``, :mod:`thermodepth.ablation`): :func:`plan`
+writes each cell's params, :func:`run_grid` maps, trains and evaluates them, several at a time.
 
 Each step is one of the pipeline's own stage scripts (``pipeline/<script>``) with a merged params
 file and output paths outside the DVC outputs, so that ``dvc status`` of the workspace stays
@@ -11,14 +12,34 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from collections.abc import Mapping
+import threading
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+import yaml
+from tqdm import tqdm
+
+from thermodepth.ablation import Grid, Row, seed_dir
+from thermodepth.config import ParamsError, apply_overlay
+from thermodepth.fileio import write_text
+from thermodepth.params import params_from_dict
 from thermodepth.stage import StageError
 from thermodepth.tracking import ENV_EXPERIMENT
 
-__all__ = ["ENV_EXPERIMENT", "STEPS", "RunPaths", "map_command", "run_commands", "step_command"]
+__all__ = [
+    "ENV_EXPERIMENT",
+    "STEPS",
+    "Cell",
+    "RunPaths",
+    "map_command",
+    "plan",
+    "run_commands",
+    "run_grid",
+    "step_command",
+]
 
 # stage script and figure name of each step; its metrics and log are <step>_<scene>
 STEPS = {"train": ("train.py", "train"), "depth": ("eval_depth.py", "depth"),
@@ -92,3 +113,105 @@ def run_commands(
     failed = [str(log) for log, proc in procs if proc.wait() != 0]
     if failed:
         raise StageError(f"{len(failed)} step(s) failed; see {', '.join(failed)}")
+
+
+# ------------------------------------------------------- ablation grids (thermodepth.ablation)
+
+
+def _write_params(path: Path, params: dict[str, Any]) -> None:
+    """Write a cell's params; refuse if the folder holds a run made with other params."""
+    text = yaml.safe_dump(params, sort_keys=False)
+    if path.exists():
+        if yaml.safe_load(path.read_text()) != params:
+            raise StageError(
+                f"{path}: this cell was run with other params than the grid's now; delete "
+                f"{path.parent} to rerun it (or give the grid another name)"
+            )
+        return
+    write_text(path, text)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One (row, seed, scene) run of a grid and where it reads and writes."""
+
+    grid: str
+    row: Row
+    seed: int
+    scene: str
+    paths: RunPaths
+    own_mapping: bool
+
+    @property
+    def tag(self) -> str:
+        """MLflow tag ``thermodepth.experiment`` of its runs: ``<grid>/<row>/seed<k>``."""
+        return f"{self.grid}/{self.row.name}/seed{self.seed}"
+
+
+def plan(
+    grid: Grid, base_params: Mapping[str, Any], data: Path, out: Path, pipeline: Path
+) -> list[Cell]:
+    """Validate every cell's params and write them (``params.yaml`` per row and seed).
+
+    Raises StageError for an invalid overlay (before anything trains) or a cell folder holding
+    a run of other params.
+    """
+    rows = []
+    for row in grid.rows:  # validate every row before anything is written
+        try:
+            row_params = apply_overlay(base_params, row.overlay)
+            params_from_dict(row_params, source=f"row {row.name}")
+        except ParamsError as err:
+            raise StageError(f"grid {grid.name}: {err}") from None
+        rows.append((row, row_params))
+    cells = []
+    for row, row_params in rows:
+        own = "mapping" in row.overlay
+        mapped = out / row.name / "mapped" if own else data / "mapped"
+        if own:
+            _write_params(out / row.name / "params.yaml", row_params)
+        for seed in grid.seeds:
+            params = apply_overlay(row_params, {"train": {"seed": seed}})
+            cell_out = seed_dir(out, row.name, seed)
+            _write_params(cell_out / "params.yaml", params)
+            paths = RunPaths(pipeline, data / "processed", mapped, cell_out, cell_out / "figures")
+            cells += [Cell(grid.name, row, seed, s, paths, own) for s in grid.scenes]
+    return cells
+
+
+def _run_cell(cell: Cell, steps: Sequence[str], map_lock: threading.Lock) -> None:
+    """Map (once per row and scene), train and evaluate one cell; skip what exists."""
+    paths, scene = cell.paths, cell.scene
+    logs = paths.out / "logs"
+    env = {ENV_EXPERIMENT: cell.tag}
+    if cell.own_mapping:
+        with map_lock:
+            if not (paths.mapped / scene / "manifest.json").is_file():
+                row_dir = paths.mapped.parent  # holds the row's params.yaml
+                map_paths = RunPaths(
+                    paths.pipeline, paths.processed, paths.mapped, row_dir, paths.figures
+                )
+                run_commands({f"map_{scene}": map_command(map_paths, scene)}, logs, env)
+    for step in ("train", *steps):
+        if not paths.metrics(step, scene).is_file():
+            run_commands({f"{step}_{scene}": step_command(step, scene, paths)}, logs, env)
+
+
+def run_grid(grid: Grid, cells: Sequence[Cell], jobs: int) -> None:
+    """Run the cells, ``jobs`` at a time (one thread each); raise at the end if any failed."""
+    locks = {(c.row.name, c.scene): threading.Lock() for c in cells}
+    failed: list[str] = []
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = {
+            pool.submit(_run_cell, c, grid.steps, locks[(c.row.name, c.scene)]): c for c in cells
+        }
+        bar = tqdm(as_completed(futures), total=len(futures), desc=f"grid {grid.name}", unit="cell")
+        for future in bar:
+            cell = futures[future]
+            try:
+                future.result()
+            except StageError as err:
+                failed.append(f"{cell.tag} {cell.scene}: {err}")
+                tqdm.write(f"FAILED {cell.tag} {cell.scene}: {err}")
+    if failed:
+        raise StageError(f"{len(failed)} of {len(cells)} cells failed:\n" + "\n".join(failed))

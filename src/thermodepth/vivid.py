@@ -95,15 +95,6 @@ PAPER_DEPTH: dict[str, tuple[float, ...]] = {  # abs_rel, sq_rel, rmse, rmse_log
     "indoor_dark": (0.149, 0.109, 0.517, 0.192, 0.813, 0.969, 0.994),
     "outdoor_night": (0.109, 0.703, 4.132, 0.150, 0.887, 0.980, 0.994),
 }
-# The paper's Table III (ablation on the ViViD outdoor test set): abs_rel, sq_rel, rmse,
-# rmse_log, a1, a2, a3 of Base (raw values in the loss), + TCTR, + LDE (= N_bin 30) and N_bin 20/40.
-PAPER_ABLATION: dict[str, tuple[float, ...]] = {
-    "base": (0.931, 21.281, 16.025, 0.759, 0.253, 0.489, 0.643),
-    "tctr": (0.111, 0.713, 4.168, 0.153, 0.885, 0.980, 0.994),
-    "tctr_lde": (0.109, 0.703, 4.132, 0.150, 0.887, 0.980, 0.994),
-    "n_bins_20": (0.117, 0.901, 4.363, 0.159, 0.872, 0.976, 0.992),
-    "n_bins_40": (0.112, 0.811, 4.228, 0.155, 0.884, 0.979, 0.993),
-}
 PAPER_POSE: dict[str, tuple[float, float, float, float]] = {  # ATE mean, std, RE mean, std
     "indoor_robust_dark": (0.0059, 0.0032, 0.0082, 0.0058),
     "indoor_robust_varying": (0.0054, 0.0042, 0.0083, 0.0102),

@@ -213,6 +213,20 @@ def reduce_logs(logs: dict[str, float], ranks: Ranks) -> dict[str, float]:
     }
 
 
+def mean_over_ranks(counts: torch.Tensor) -> torch.Tensor:
+    """The mean of ``counts`` (any shape, detached) over the ranks: every rank gets the same.
+
+    The denominators of the masked means in data-parallel training
+    (:func:`thermodepth.losses.compute_losses`'s ``count_reduce``): with each rank dividing its
+    sums by the mean count, DDP's average of the ranks' gradients is the gradient of the sums of
+    the global batch divided by its counts, as in one process. Dividing by its own count instead
+    would weight every rank equally, whatever its share of the valid pixels.
+    """
+    total = counts.detach().clone()
+    dist.all_reduce(total)
+    return total / dist.get_world_size()
+
+
 def barrier(ranks: Ranks) -> None:
     """Wait for every rank (no-op in one process)."""
     if ranks.enabled:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -158,12 +159,19 @@ def _batch_to(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
     }
 
 
-def step_losses(model: DepthPoseNet, batch: dict[str, Any], params: Params) -> Any:
+def step_losses(
+    model: DepthPoseNet,
+    batch: dict[str, Any],
+    params: Params,
+    count_reduce: Callable[[torch.Tensor], torch.Tensor] | None = None,
+) -> Any:
     """The loss terms of one training step on a batch (forward passes and losses, no update).
 
     Each frame of the group is encoded once and its features feed both the depth decoder and
     the pose decoder (``DepthPoseNet.predict_group``); upstream ran the encoder 11 times
     (``model.encoder_bn_updates: upstream`` reproduces its batch-norm statistics).
+    ``count_reduce``: the masked means' denominators (:func:`thermodepth.losses.compute_losses`;
+    data-parallel training: the mean count over the ranks).
     """
     inputs, images, K = batch["inputs"], batch["images"], batch["K"]
     if inputs.ndim != 5 or inputs.shape[2] != 1:
@@ -189,6 +197,7 @@ def step_losses(model: DepthPoseNet, batch: dict[str, Any], params: Params) -> A
             pred.poses_inv,
             K,
             params.loss,
+            count_reduce,
         )
     return terms
 
@@ -196,7 +205,9 @@ def step_losses(model: DepthPoseNet, batch: dict[str, Any], params: Params) -> A
 class StepLoss(torch.nn.Module):
     """:func:`step_losses` as a module's ``forward``, the unit DistributedDataParallel wraps:
     DDP all-reduces the gradients of what ran inside its forward (``predict_group`` with its
-    batch-norm replay, or the supervised depth pass), whatever methods of the model it calls."""
+    batch-norm replay, or the supervised depth pass), whatever methods of the model it calls.
+    Its masked means divide by the mean pixel count over the ranks
+    (:func:`thermodepth.training.distributed.mean_over_ranks`)."""
 
     def __init__(self, model: DepthPoseNet, params: Params) -> None:
         super().__init__()
@@ -206,7 +217,7 @@ class StepLoss(torch.nn.Module):
     def forward(self, batch: dict[str, Any]) -> tuple[torch.Tensor, Any]:
         """``(total loss, loss terms)``: the total as a top-level tensor, so that DDP's output
         hook (unused-parameter search) sees it; backpropagate this one."""
-        terms = step_losses(self.model, batch, self.params)
+        terms = step_losses(self.model, batch, self.params, distributed.mean_over_ranks)
         return terms.total, terms
 
 
