@@ -403,8 +403,7 @@ stages:
     outs:
       - docs/mapping_analysis.md:
           cache: false
-    metrics:
-      - metrics/mapping_analysis.json:
+      - metrics/mapping_analysis.json:   # the table's numbers (a full record, not a DVC metric)
           cache: false
     plots:
       - docs/figures/mapping_analysis.png:

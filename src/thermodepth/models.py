@@ -512,12 +512,11 @@ class DepthPoseNet(nn.Module):
             with torch.no_grad():  # ref(K R K⁻¹ p): what a camera at tgt's orientation sees
                 ones = torch.ones_like(tgt_img)
                 derotated, _ = inverse_warp(ref_img.detach(), ones, prior, K.detach(), "zeros")
-            vec = self._network_pose(tgt_img, derotated, None, None)
-            vec = torch.cat([vec[:, :3], torch.zeros_like(vec[:, 3:])], dim=1)
+            vec = _translation_only(self._network_pose(tgt_img, derotated, None, None))
             return mat2pose_vec(prior @ pose_vec2mat(vec))
         vec = self._network_pose(tgt_img, ref_img, features_tgt, features_ref)
         if self.pose_prior == "rotation_from_alignment":
-            vec = torch.cat([vec[:, :3], torch.zeros_like(vec[:, 3:])], dim=1)
+            vec = _translation_only(vec)
         return mat2pose_vec(pose_vec2mat(vec) @ prior.to(vec.dtype))
 
     def _network_pose(
@@ -625,6 +624,11 @@ class DepthPoseNet(nn.Module):
             poses=poses,
             poses_inv=poses_inv,
         )
+
+
+def _translation_only(vec: Tensor) -> Tensor:
+    """``[B, 6]`` pose vectors with the rotation part zeroed (the prior supplies it)."""
+    return torch.cat([vec[:, :3], torch.zeros_like(vec[:, 3:])], dim=1)
 
 
 # SyncBatchNorm: the model's batch norms in data-parallel training with train.distributed

@@ -244,11 +244,7 @@ class GroupDataset(torch.utils.data.Dataset):
         src_h, src_w = raw.shape[1:]
         aug = self.augmentation
         window = draw_window(self.rng(epoch, index), aug, src_h, src_w)
-        raw_aug = apply_window(raw, window, aug.height, aug.width)  # uint16 [L, h, w]
-        # Resize the raw counts, then normalize: the order of predict.prepare_inputs.
-        inputs = raw_to_input(
-            raw_aug, self.input_mean, self.input_std, self.input_normalization, self.input_units
-        )
+        raw_aug, inputs = self._network_inputs(raw, window, aug.height, aug.width)
         if self.loss_image_order == "augment_then_map":
             assert self.mapper is not None  # checked in __init__
             images = self.mapper(raw_aug).astype(np.float32) / np.float32(255.0)
@@ -265,11 +261,7 @@ class GroupDataset(torch.utils.data.Dataset):
         }
         if self.pose_input_scale > 1:  # the same window, read at the pose network's size
             ph, pw = self.pose_input_scale * aug.height, self.pose_input_scale * aug.width
-            pose_raw = apply_window(raw, window, ph, pw)
-            pose_inputs = raw_to_input(
-                pose_raw, self.input_mean, self.input_std, self.input_normalization,
-                self.input_units,
-            )  # fmt: skip
+            _, pose_inputs = self._network_inputs(raw, window, ph, pw)
             pose_K = window_intrinsics(seq.K, window, src_w, ph, pw)
             sample["pose_inputs"] = torch.from_numpy(pose_inputs[:, None])
             sample["pose_K"] = torch.from_numpy(pose_K.astype(np.float32))
@@ -280,6 +272,18 @@ class GroupDataset(torch.utils.data.Dataset):
             )
             sample["depth"] = torch.from_numpy(depth)
         return sample
+
+    def _network_inputs(
+        self, raw: np.ndarray, window: CropWindow, height: int, width: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``raw`` ``[L, H, W]`` cut to ``window`` at ``height × width`` (uint16) and its network
+        inputs (float32): resize the raw counts, then normalize, the order of
+        ``predict.prepare_inputs``."""
+        raw_aug = apply_window(raw, window, height, width)
+        inputs = raw_to_input(
+            raw_aug, self.input_mean, self.input_std, self.input_normalization, self.input_units
+        )
+        return raw_aug, inputs
 
 
 class EpochSampler(torch.utils.data.Sampler[tuple[int, int]]):
