@@ -192,6 +192,7 @@ def test_mapping_claims_skip_what_was_not_measured() -> None:
                "raw": {"indoor": {"near_ambient_gradient": 4.0}}}  # fmt: skip
     lines = render_mapping_claims(mapping, ["indoor", "outdoor"])
     assert len(lines) == 3, lines  # header, rule, the one measured claim
+    assert lines[0] == "| Claim | Scene | measure | A | B | A / B |"
     assert lines[2].endswith("| 12.00 (`tctr`) | 4.00 (`raw`) | 3.00× |")
 
 

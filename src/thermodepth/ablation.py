@@ -427,17 +427,20 @@ def plot_ablation(grid: Grid, gathered: Gathered, path: Path) -> Path:
     return save_figure(fig, path)
 
 
-# Sec. III claims measured by the mapping_figure stage: (claim, measure key, method A, method B)
-# where the claim expects A's value above B's (``metrics/mapping_analysis.json``).
+# Sec. III claims measured by the mapping_figure stage (``metrics/mapping_analysis.json``):
+# (claim, measure key, method A, method B); the report prints A, B and A / B.
 MAPPING_CLAIMS: tuple[tuple[str, str, str, str], ...] = (
-    ("(a) per-frame normalization breaks temporal consistency", "warped_change_mean",
+    ("(a) per-frame normalization breaks temporal consistency: A > B", "warped_change_mean",
      "per_frame", "raw"),
-    ("(a) per-frame normalization breaks temporal consistency (worst group)",
-     "warped_change_worst", "per_frame", "raw"),
-    ("(b) TCTR raises near-ambient information (gradient)", "near_ambient_gradient", "tctr",
+    ("(a) the same, worst group", "warped_change_worst", "per_frame", "raw"),
+    ("(a) TCTR keeps temporal consistency: A ≈ B",
+     "warped_change_mean", "tctr", "raw"),
+    ("(a) LDE on top: A ≈ B", "warped_change_mean", "tctr_lde", "tctr"),
+    ("(b) TCTR raises near-ambient information (gradient): A > B", "near_ambient_gradient",
+     "tctr", "raw"),
+    ("(b) TCTR raises information (entropy): A > B", "entropy_bits", "tctr", "raw"),
+    ("(b) TCTR shrinks the range a few hot/cold objects take: A < B", "tail_share", "tctr",
      "raw"),
-    ("(b) TCTR raises information (entropy)", "entropy_bits", "tctr", "raw"),
-    ("(b) TCTR shrinks the range a few hot/cold objects take", "tail_share", "raw", "tctr"),
 )  # fmt: skip
 _MEASURE_UNITS = {
     "warped_change_mean": ("% of range", 100.0),
@@ -451,21 +454,19 @@ _MEASURE_UNITS = {
 def render_mapping_claims(mapping: Mapping[str, Any], scenes: Sequence[str]) -> list[str]:
     """Markdown rows of :data:`MAPPING_CLAIMS` from the mapping_figure stage's numbers: both
     values and their ratio (deterministic: one render of the synthetic sequences, no seeds)."""
-    lines = [
-        "| Claim | Scene | measure | claimed higher | claimed lower | ratio |",
-        "|---|---|---|---|---|---|",
-    ]
-    for text, key, high, low in MAPPING_CLAIMS:
+    lines = ["| Claim | Scene | measure | A | B | A / B |", "|---|---|---|---|---|---|"]
+    for text, key, method_a, method_b in MAPPING_CLAIMS:
         unit, factor = _MEASURE_UNITS[key]
         for scene in scenes:
             try:
-                a, b = float(mapping[high][scene][key]), float(mapping[low][scene][key])
+                a = float(mapping[method_a][scene][key])
+                b = float(mapping[method_b][scene][key])
             except (KeyError, TypeError, ValueError):
                 continue
             ratio = f"{a / b:.2f}×" if b else "–"
             lines.append(
-                f"| {text} | {scene} | {key} ({unit}) | {factor * a:.2f} (`{high}`) "
-                f"| {factor * b:.2f} (`{low}`) | {ratio} |"
+                f"| {text} | {scene} | {key} ({unit}) | {factor * a:.2f} (`{method_a}`) "
+                f"| {factor * b:.2f} (`{method_b}`) | {ratio} |"
             )
     return lines
 
