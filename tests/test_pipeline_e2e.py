@@ -136,12 +136,17 @@ def test_param_edit_changes_only_dependent_stages(
     assert _changed_stages(project) == set()
 
 
-def _run_profile(project: Path, *args: str) -> subprocess.CompletedProcess:
+def _tool(project: Path, script: str, *args: str) -> subprocess.CompletedProcess:
+    """``python tools/<script> ARGS`` in the project copy (its own src on the path)."""
     env = _env() | {"PYTHONPATH": str(project / "src")}
     return subprocess.run(
-        [sys.executable, "tools/run_profile.py", *args],
+        [sys.executable, f"tools/{script}", *args],
         cwd=project, env=env, capture_output=True, text=True, check=False,
     )  # fmt: skip
+
+
+def _run_profile(project: Path, *args: str) -> subprocess.CompletedProcess:
+    return _tool(project, "run_profile.py", *args)
 
 
 def test_run_profile_trains_and_reports_beside_the_pipeline(project: Path) -> None:
@@ -192,11 +197,7 @@ claims:
 
 
 def _ablation(project: Path, *args: str) -> subprocess.CompletedProcess:
-    env = _env() | {"PYTHONPATH": str(project / "src")}
-    return subprocess.run(
-        [sys.executable, "tools/ablation.py", *args],
-        cwd=project, env=env, capture_output=True, text=True, check=False,
-    )  # fmt: skip
+    return _tool(project, "ablation.py", *args)
 
 
 def test_ablation_grid_runs_every_cell_tags_mlflow_resumes_and_reports(project: Path) -> None:
