@@ -394,7 +394,7 @@ def plot_ablation(grid: Grid, gathered: Gathered, path: Path) -> Path:
     groups = [g for s in grid.scenes for g in depth_groups(s)]
     fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 4.0), squeeze=False)
     for ax, group in zip(axes[0], groups, strict=True):
-        top = 0.0
+        top, bottom = 0.0, math.inf
         for i, row in enumerate(grid.rows):
             vals = [m["abs_rel"] for m in gathered.cells[row.name].get(group, [])]
             if not vals:
@@ -403,12 +403,12 @@ def plot_ablation(grid: Grid, gathered: Gathered, path: Path) -> Path:
             ax.errorbar(i, mean, yerr=0.0 if math.isnan(std) else std, fmt="o", color="C0",
                         capsize=4, markersize=7)  # fmt: skip
             ax.plot([i] * len(vals), vals, ".", color="0.4", markersize=4)
-            top = max(top, max(vals))
+            top, bottom = max(top, max(vals)), min(bottom, min(vals))
         base = gathered.baselines.get(group, {})
         if LAYOUT in base:
             layout = base[LAYOUT]["abs_rel"]
             ax.axhline(layout, ls="--", color="C1", label=f"layout prior {layout:.3f}")
-            top = max(top, layout)
+            top, bottom = max(top, layout), min(bottom, layout)
         if CONSTANT in base:
             const = base[CONSTANT]["abs_rel"]
             if const <= 1.5 * top:
@@ -416,11 +416,14 @@ def plot_ablation(grid: Grid, gathered: Gathered, path: Path) -> Path:
                 top = max(top, const)
             else:
                 ax.plot([], [], " ", label=f"constant {const:.3f} (off scale)")
-        ax.set_ylim(0.0, 1.15 * top if top > 0 else 1.0)
+        # the rows differ by a few hundredths: zoom on them (points and error bars, no bars)
+        span = top - bottom if math.isfinite(bottom) else top
+        ax.set_ylim(max(0.0, bottom - 0.25 * span) if math.isfinite(bottom) else 0.0,
+                    top + 0.25 * span if top > 0 else 1.0)  # fmt: skip
         ax.set_xticks(range(len(grid.rows)), [r.name for r in grid.rows], rotation=40, ha="right")
         ax.set_title(GROUP_LABELS[group])
         ax.set_ylabel("AbsRel (test)")
-        ax.legend(fontsize=8, loc="lower right")
+        ax.legend(fontsize=8, loc="best")
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle(f"Ablation {grid.name}: mean ± seed std (dots: seeds)")
     fig.tight_layout()
