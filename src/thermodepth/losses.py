@@ -374,14 +374,10 @@ def compute_losses(
             terms.append(pair_losses(tgt_img, ref_img, d_tgt, d_ref, pose, K, params))
             terms.append(pair_losses(ref_img, tgt_img, d_ref, d_tgt, pose_inv, K, params))
 
-    if count_reduce is None:
-        photometric = torch.stack([t.reconstruction for t in terms]).sum()
-        geometric = torch.stack([t.geometric for t in terms]).sum()
-    else:
-        counts = torch.stack([t.valid_pixels for t in terms])
-        denominators = _mean_denominator(count_reduce(counts))
-        photometric = (torch.stack([t.reconstruction_sum for t in terms]) / denominators).sum()
-        geometric = (torch.stack([t.geometric_sum for t in terms]) / denominators).sum()
+    counts = torch.stack([t.valid_pixels for t in terms])
+    denominators = _mean_denominator(counts if count_reduce is None else count_reduce(counts))
+    photometric = (torch.stack([t.reconstruction_sum for t in terms]) / denominators).sum()
+    geometric = (torch.stack([t.geometric_sum for t in terms]) / denominators).sum()
     if params.smoothness == "target_disparity":  # paper Eq. (5)
         smoothness = smoothness_loss(1.0 / tgt_depths[0], tgt_img)
     else:  # "all_depth": the official compute_smooth_loss, depth of every frame, summed
