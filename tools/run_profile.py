@@ -34,10 +34,16 @@ from thermodepth.config import apply_overlay, load_yaml_file
 from thermodepth.fileio import write_text
 from thermodepth.params import SCENE_TYPES, params_from_dict
 from thermodepth.report import write_report
-from thermodepth.runs import ENV_EXPERIMENT, RunPaths, map_command, run_commands, step_command
+from thermodepth.runs import (
+    DATA_SECTIONS,
+    ENV_EXPERIMENT,
+    RunPaths,
+    map_command,
+    run_commands,
+    step_command,
+)
 from thermodepth.stage import StageError, run_stage
 
-DATA_SECTIONS = ("synth", "extract")  # sections that change the processed data, not the model
 ROOT = Path(__file__).resolve().parents[1]
 
 

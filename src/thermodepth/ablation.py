@@ -50,14 +50,14 @@ PAPER_ABLATION: dict[str, tuple[float, ...]] = {
     "n_bins_20": (0.117, 0.901, 4.363, 0.159, 0.872, 0.976, 0.992),
     "n_bins_40": (0.112, 0.811, 4.228, 0.155, 0.884, 0.979, 0.993),
 }
-DATA_SECTIONS = ("synth", "extract")  # overlays may not change the processed data
-# Table III's columns: (metrics key, header, lower is better)
-TABLE_COLUMNS: tuple[tuple[str, str, bool], ...] = (
-    ("abs_rel", "AbsRel", True),
-    ("sq_rel", "SqRel", True),
-    ("rmse", "RMS", True),
-    ("rmse_log", "RMSlog", True),
-    ("a1", "δ<1.25", False),
+DATA_SECTIONS = ("synth", "extract")  # params sections that change the processed data itself
+# Table III's columns: (metrics key, header), in the order of PAPER_ABLATION's values
+TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("abs_rel", "AbsRel"),
+    ("sq_rel", "SqRel"),
+    ("rmse", "RMS"),
+    ("rmse_log", "RMSlog"),
+    ("a1", "δ<1.25"),
 )
 BASELINE_ROWS = {LAYOUT: "Layout prior (train GT row median)", CONSTANT: "Constant depth"}
 # relative disagreement above which two cells' baselines count as computed on other frames
@@ -120,9 +120,6 @@ class Grid:
             missing = [r for r in (claim.better, claim.worse) if r not in names]
             if missing:
                 raise ValueError(f"claim {claim.text!r}: no row {missing[0]}")
-
-    def row(self, name: str) -> Row:
-        return next(r for r in self.rows if r.name == name)
 
 
 @dataclass(frozen=True)
@@ -309,7 +306,7 @@ def render_ablation_report(
     grid: Grid, gathered: Gathered, source: str, figure: str | None = None
 ) -> str:
     """Markdown: one Table III per test group, the AbsRel summary, the verdicts."""
-    headers = " | ".join(h for _, h, _ in TABLE_COLUMNS)
+    headers = " | ".join(h for _, h in TABLE_COLUMNS)
     rule = "|".join(["---"] * (len(TABLE_COLUMNS) + 2))
     lines = [f"# Ablation `{grid.name}` (Table III layout)", "", source, ""]
     n_runs = sum(len(v) for g in gathered.cells.values() for v in g.values())
@@ -330,12 +327,12 @@ def render_ablation_report(
                 lines.append(f"| {row.label} | – |" + " – |" * len(TABLE_COLUMNS))
                 continue
             seeds = ", ".join(str(s) for s in gathered.seeds[row.name][group])
-            cells = " | ".join(_cell_text([m[k] for m in runs]) for k, _, _ in TABLE_COLUMNS)
+            cells = " | ".join(_cell_text([m[k] for m in runs]) for k, _ in TABLE_COLUMNS)
             lines.append(f"| {row.label} | {seeds} | {cells} |")
         for name, label in BASELINE_ROWS.items():
             base = gathered.baselines.get(group, {}).get(name)
             if base is not None:
-                cells = " | ".join(f"{base[k]:.3f}" for k, _, _ in TABLE_COLUMNS)
+                cells = " | ".join(f"{base[k]:.3f}" for k, _ in TABLE_COLUMNS)
                 lines.append(f"| {label} | – | {cells} |")
         if group == "outdoor_night":
             for row in grid.rows:

@@ -22,7 +22,7 @@ from typing import Any
 import yaml
 from tqdm import tqdm
 
-from thermodepth.ablation import Grid, Row, seed_dir
+from thermodepth.ablation import DATA_SECTIONS, Grid, Row, seed_dir
 from thermodepth.config import ParamsError, apply_overlay
 from thermodepth.fileio import write_text
 from thermodepth.params import params_from_dict
@@ -30,6 +30,7 @@ from thermodepth.stage import StageError
 from thermodepth.tracking import ENV_EXPERIMENT
 
 __all__ = [
+    "DATA_SECTIONS",
     "ENV_EXPERIMENT",
     "STEPS",
     "Cell",
