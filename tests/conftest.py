@@ -7,8 +7,9 @@ Everything is deterministic and small (default 6 frames of 24×32 per sequence).
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
 from pathlib import Path
 
 import cv2
@@ -27,6 +28,37 @@ SMALL_SEQUENCES: tuple[str, ...] = (
     "outdoor_robust_night1",
     "outdoor_val1",
 )
+
+# Test files with a failed or erroring test (set by pytest_runtest_makereport).
+_FAILED_FILES = pytest.StashKey[set[str]]()
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(
+    item: pytest.Item,
+) -> Generator[None, pytest.TestReport, pytest.TestReport]:
+    report = yield
+    if report.failed:
+        item.config.stash.setdefault(_FAILED_FILES, set()).add(str(item.path))
+    return report
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _free_module_tmp(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[None]:
+    """Remove the folders a test file made with ``tmp_path_factory`` once the file has passed.
+
+    Its module fixtures hold trained checkpoints and whole projects (several GB over the suite);
+    pytest alone keeps them to the session's end. A file with a failure keeps them all.
+    """
+    base = tmp_path_factory.getbasetemp()
+    before = set(base.iterdir())
+    yield
+    if str(request.path) in request.config.stash.get(_FAILED_FILES, set()):
+        return
+    for folder in set(base.iterdir()) - before:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def default_K(h: int, w: int) -> np.ndarray:

@@ -523,6 +523,9 @@ def test_mlflow_holds_the_run(reference: tuple[TrainPaths, dict[str, Any], str])
     val_images = client.list_artifacts(run.info.run_id, "val_images")
     assert len(val_images) == 3
     assert "train.tsv" in artifacts
+    # best_depth.pt is stored once, inside the registered model, not also under checkpoints/
+    logged = [a.path for a in client.list_artifacts(run.info.run_id, "checkpoints")]
+    assert logged == ["checkpoints/best_pose.pt"]
     run_id = run.info.run_id
     # lineage: the run is tagged with the content hash of each checkpoint it wrote (the
     # checkpoints themselves name no run); the best depth model is registered from it

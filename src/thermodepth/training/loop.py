@@ -599,10 +599,6 @@ def _train(
             loss_label,
         )
         write_training_curves_tsv(st.epochs, st.epoch_seconds, paths.curves)
-        for name in ("best_depth", "best_pose"):
-            path = checkpoint_path(paths.checkpoint_dir, name)
-            if path.is_file():
-                run.log_artifact(path, "checkpoints")
         run.log_artifact(paths.metrics_path)
         run.log_artifact(paths.curves)
         run.log_artifact(paths.figure_path)
@@ -610,12 +606,19 @@ def _train(
             {k: result[k] for k in result if k.startswith("beats_")}  # constant, layout, pose
         )
         best_depth = checkpoint_path(paths.checkpoint_dir, "best_depth")
+        model_uri = None
         if run.enabled and best_depth.is_file():
             # models:/thermodepth-<scene>@best; the example: one processed validation frame
             example = (val_seqs or train_seqs)[0].read_thermal(0)[None]
             model_uri = run.log_depth_model(best_depth, scene, example)
             if model_uri:
                 print(f"train {scene}: best depth model registered as {model_uri} (alias best)")
+        # best_depth.pt travels inside the logged model; a second copy under checkpoints/ only
+        # where the model could not be logged (tens of MB per run)
+        for name in ("best_pose",) if model_uri else ("best_depth", "best_pose"):
+            path = checkpoint_path(paths.checkpoint_dir, name)
+            if path.is_file():
+                run.log_artifact(path, "checkpoints")
     _print_summary(scene, result, paths, time.monotonic() - started)
     return result
 
