@@ -24,13 +24,15 @@ from conftest import make_processed_vivid, tiny_train_params, train_stage_comman
 from thermodepth import config
 from thermodepth.camera import scale_intrinsics
 from thermodepth.checkpoint import load_checkpoint, load_model
+from thermodepth.data.layout import PROC_POSES, read_split
 from thermodepth.data.preprocess import raw_to_input
 from thermodepth.data.processed import load_sequence
 from thermodepth.mapcache import open_cache, write_cache
 from thermodepth.mapping import GroupMapping, map_group
 from thermodepth.params import Params
 from thermodepth.training import dataset as ds
-from thermodepth.training.loop import TrainPaths, train
+from thermodepth.training.dataset import processed_sequences
+from thermodepth.training.loop import TrainPaths, data_fingerprint, train
 from thermodepth.training.resume import (
     decide_resume,
     epoch_times_path,
@@ -686,6 +688,28 @@ def test_resume_after_sigkill_equals_uninterrupted(
     train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False)
     _assert_same_run(reference[0].checkpoint_dir, paths.checkpoint_dir)
     _assert_same_bytes(reference[0].checkpoint_dir, paths.checkpoint_dir)
+
+
+def test_data_fingerprint_follows_the_data_not_its_place(
+    tmp_path: Path, data: tuple[Path, Path]
+) -> None:
+    """The same files elsewhere (a moved project) fingerprint the same; a changed pose file
+    does not (resume decisions and ``last.pt``'s bytes depend on it)."""
+    import shutil
+
+    def fingerprint(processed: Path, cache: Path) -> str:
+        names = open_cache(cache).sequences_in("train") + read_split(processed, "val", SCENE)
+        paths = TrainPaths(processed, cache, tmp_path / "c", tmp_path / "m.json", tmp_path / "f")
+        return data_fingerprint(paths, SCENE, processed_sequences(processed, names))
+
+    base = data[0].parent
+    moved = tmp_path / "moved" / "deeper"
+    shutil.copytree(base, moved)
+    here = fingerprint(*data)
+    assert fingerprint(moved / data[0].name, moved / data[1].relative_to(base)) == here
+    poses = moved / data[0].name / open_cache(data[1]).sequences_in("train")[0] / PROC_POSES
+    poses.write_text(poses.read_text() + "\n")
+    assert fingerprint(moved / data[0].name, moved / data[1].relative_to(base)) != here
 
 
 @pytest.mark.slow

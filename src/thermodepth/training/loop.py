@@ -8,6 +8,7 @@ One call, :func:`train`, does a whole stage execution: resume or start fresh, ``
 
 from __future__ import annotations
 
+import hashlib
 import math
 import tempfile
 import time
@@ -123,12 +124,20 @@ def seed_everything(seed: int) -> None:
 
 def data_fingerprint(paths: TrainPaths, scene: str, sequences: list[ProcessedSequence]) -> str:
     """Cheap identity of the inputs: cache manifest and index files, split files, poses and
-    intrinsics of the sequences used (frame contents are implied by the cache's provenance)."""
-    files = [paths.cache_dir / MANIFEST, *sorted(paths.cache_dir.glob("*.index.npy"))]
-    files += [split_file(paths.processed_root, s, scene) for s in ("train", "val")]
+    intrinsics of the sequences used (frame contents are implied by the cache's provenance).
+
+    Files are named relative to the cache folder and the processed root, so the same data in
+    another place (a moved project, a container's mount) has the same fingerprint: a resume
+    still resumes, and ``last.pt`` keeps the same bytes (and DVC hash) wherever it is written.
+    """
+    cache = [paths.cache_dir / MANIFEST, *sorted(paths.cache_dir.glob("*.index.npy"))]
+    processed = [split_file(paths.processed_root, s, scene) for s in ("train", "val")]
     for seq in sequences:
-        files += [seq.path / PROC_POSES, seq.path / PROC_CAM]
-    return fingerprint_files(files)
+        processed += [seq.path / PROC_POSES, seq.path / PROC_CAM]
+    digest = hashlib.sha256()
+    digest.update(fingerprint_files(cache, paths.cache_dir).encode())
+    digest.update(fingerprint_files(processed, paths.processed_root).encode())
+    return digest.hexdigest()
 
 
 def _dvc_input_hashes(project_root: Path, inputs: list[Path]) -> dict[str, str]:

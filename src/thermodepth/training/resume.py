@@ -27,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import re
 import shutil
 import time
@@ -77,10 +78,11 @@ class ResumeDecision:
 
 
 def fingerprint_files(paths: Iterable[Path], root: Path | None = None) -> str:
-    """SHA-256 over the names (relative to ``root``) and contents of ``paths``, sorted."""
+    """SHA-256 over the names (relative to ``root``, which need not contain them; else as given)
+    and contents of ``paths``, sorted."""
     digest = hashlib.sha256()
     for path in sorted(Path(p) for p in paths):
-        name = str(path.relative_to(root)) if root is not None else str(path)
+        name = os.path.relpath(path, root) if root is not None else str(path)
         digest.update(name.encode())
         digest.update(b"\0")
         digest.update(path.read_bytes() if path.is_file() else b"<missing>")
