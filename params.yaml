@@ -110,7 +110,7 @@ train:                      # training loop (stage: train); paper setup: profile
   width: 80                 # (paper profile: 320)
   batch_size: 4             # paper: 4
   epochs: 8                 # paper: 200. 8 x 80 = 640 iterations (session 10; 5 before): val AbsRel over seeds 0-2 indoor
-                            #   0.2810 -> 0.2753, outdoor 0.2313 -> 0.2198 (docs/training.md "Budget"); make repro 14.5 min
+                            #   0.2810 -> 0.2753, outdoor 0.2313 -> 0.2198 (docs/training.md "Budget"); make repro ~16-19 min
   epoch_size: 80            # iterations per epoch (0: one pass over the training groups, upstream's default)
   lr: 1.0e-4                # Adam learning rate (official code: 1e-4)
   betas: [0.9, 0.999]       # Adam betas
