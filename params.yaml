@@ -53,8 +53,10 @@ model:                      # depth and pose networks (docs/upstream.md: pose ne
                             #   default) | counts16 = 16-bit raw counts | centikelvin = radiometric TLinear, 0.01 K per level (Lepton 3.5,
                             #   Boson). The fixed normalization's full scale (2^14 | 2^16 | 2^16); stored in the checkpoint, `infer` checks
                             #   input against it (docs/inference.md "Sensor value conventions")
-  input_normalization: fixed  # network input from raw values: fixed = (raw / full scale - input_mean) / input_std, full scale 2^14 for
-                            #   counts14 (paper, official code) | robust = per frame asinh((raw - median) / IQR) (camera independent; docs/training.md)
+  input_normalization: robust # network input from raw values: fixed = (raw / full scale - input_mean) / input_std, full scale 2^14 for
+                            #   counts14 (paper, official code) | robust = per frame asinh((raw - median) / IQR) (camera independent; the
+                            #   default since session 10: at 8 x 80 iterations val AbsRel indoor 0.2667 +- 0.0043 vs 0.2753 +- 0.0008, outdoor
+                            #   0.2159 +- 0.0155 vs 0.2198 +- 0.0045, seeds 0-2; docs/training.md "Budget")
   input_mean: 0.45          # fixed: network input = (raw / full scale - input_mean) / input_std
   input_std: 0.225         # (one mean/std for the single thermal channel)
   # pose_net (paper Sec. V-A: shared encoder + Monodepth2 pose decoder, either of the first two fits):

@@ -276,5 +276,14 @@ def test_the_committed_table3_grid_is_valid_for_params_yaml(tmp_path: Path) -> N
     assert len(cells) == len(grid.rows) * len(grid.seeds) * len(grid.scenes)
     methods = {c.row.name: yaml.safe_load(c.paths.params_file.read_text()) for c in cells}
     assert methods["base"]["mapping"]["method"] == "raw"
-    assert methods["tctr_lde"] == {**BASE_PARAMS, "train": methods["tctr_lde"]["train"]}
+    # the default row is params.yaml but for the seed and the session-9 settings the grid ran
+    # with, which every row pins (5 epochs, the fixed input)
+    default = methods["tctr_lde"]
+    pinned = {
+        "train": {**BASE_PARAMS["train"], "epochs": 5, "seed": default["train"]["seed"]},
+        "model": {**BASE_PARAMS["model"], "input_normalization": "fixed"},
+    }
+    assert default == {**BASE_PARAMS, **pinned}
+    assert all(p["train"]["epochs"] == 5 for p in methods.values())
+    assert all(p["model"]["input_normalization"] == "fixed" for p in methods.values())
     assert methods["supervised"]["train"]["mode"] == "supervised"

@@ -549,7 +549,11 @@ def test_checkpoint_rebuilds_the_pose_net_it_was_trained_with(tmp_path: Path) ->
     assert stored.model == params.model and loaded.pose_encoder is not None
     raws = np.random.default_rng(0).integers(7000, 9000, size=(4, 64, 80), dtype=np.uint16)
     rel = consecutive_relative_poses(loaded, raws, stored, batch_size=2)
-    x = torch.from_numpy(prepare_inputs(raws, 64, 80, 0.45, 0.225, "fixed", "counts14"))
+    m = params.model
+    x = prepare_inputs(
+        raws, 64, 80, m.input_mean, m.input_std, m.input_normalization, m.input_units
+    )
+    x = torch.from_numpy(x)
     with torch.no_grad():
         expected = pose_vec2mat(model.pose(x[:-1], x[1:])).double().numpy()  # pose(i, i+1)
     np.testing.assert_allclose(rel, expected, rtol=1e-5, atol=1e-7)

@@ -203,7 +203,9 @@ def test_consecutive_poses_pass_the_intrinsics_scaled_to_the_model() -> None:
     temps = 293.0 + 2.0 * torch.stack(frames)[:, 0]
     raws = np.round(temperature_to_counts(temps.numpy())).astype(np.uint16)
     rel = consecutive_relative_poses(net, raws, params, batch_size=2, K=K_big[0].numpy())
-    x = torch.from_numpy(prepare_inputs(raws, H, W, 0.45, 0.225, "fixed", "counts14"))
+    m = params.model
+    x = prepare_inputs(raws, H, W, m.input_mean, m.input_std, m.input_normalization, m.input_units)
+    x = torch.from_numpy(x)
     K_small = torch.from_numpy(scale_intrinsics(K_big[0].numpy(), (2 * H, 2 * W), (H, W)))
     with torch.no_grad():
         expected = net.pose(x[:-1], x[1:], K=K_small.float().expand(2, 3, 3))

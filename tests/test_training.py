@@ -207,8 +207,12 @@ def test_inputs_and_loss_images_share_the_augmentation(
     def mapper(raw: np.ndarray) -> np.ndarray:
         return np.clip((raw.astype(np.int64) - lo) // step, 0, 255).astype(np.uint8)
 
-    dset = _dataset(data, tiny_params, mapper=mapper)
-    m = tiny_params.model
+    # the fixed input is affine in the counts (robust, the default, is not: asinh per frame)
+    fixed = dataclasses.replace(
+        tiny_params, model=dataclasses.replace(tiny_params.model, input_normalization="fixed")
+    )
+    dset = _dataset(data, fixed, mapper=mapper)
+    m = fixed.model
     flips = set()
     for index in range(len(dset)):
         s = dset[(1, index)]
