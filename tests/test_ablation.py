@@ -37,6 +37,7 @@ name: fake
 scenes: [outdoor]
 seeds: [0, 1, 2]
 steps: [depth]
+overlay: {}
 rows:
   - {name: base, label: "Base", paper: base, overlay: {mapping: {method: raw}}}
   - {name: tctr, label: "+ TCTR", paper: tctr, overlay: {mapping: {method: tctr}}}
@@ -226,8 +227,16 @@ def test_gathered_file_round_trips_and_refuses_stale_content(
     ("edit", "message"),
     [
         (("steps: [depth]", "steps: [depth]\nextra: 1"), "extra: unknown key"),
-        (("overlay: {}", "overlay: {synth: {seed: 3}}"), "changes synth"),
-        (("overlay: {}", "overlay: {train: {seed: 3}}"), "train.seed is the grid's"),
+        (
+            ("tctr_lde, overlay: {}", "tctr_lde, overlay: {synth: {seed: 3}}"),
+            "row lde: changes synth",
+        ),
+        (
+            ("tctr_lde, overlay: {}", "tctr_lde, overlay: {train: {seed: 3}}"),
+            "train.seed is the grid's",
+        ),
+        (("\noverlay: {}", "\noverlay: {extract: {min_speed: 1}}"), "grid fake: changes extract"),
+        (("\noverlay: {}", "\noverlay: {train: {seed: 3}}"), "grid fake: train.seed"),
         (("name: tctr,", "name: base,"), "listed twice"),
         (("better: lde", "better: nope"), "no row nope"),
         (("paper: tctr_lde", "paper: tctr_ld"), "not in"),
@@ -264,10 +273,29 @@ def test_plan_writes_each_cells_params_and_refuses_a_changed_grid(
 
 
 def test_plan_refuses_an_overlay_params_rejects(grid_file: Path, tmp_path: Path) -> None:
-    grid_file.write_text(GRID.replace("overlay: {}", "overlay: {mapping: {method: nope}}"))
+    grid_file.write_text(
+        GRID.replace("lde, overlay: {}", "lde, overlay: {mapping: {method: nope}}")
+    )
     with pytest.raises(StageError, match=r"mapping\.method"):
         plan(load_grid(grid_file), BASE_PARAMS, tmp_path, tmp_path / "runs", ROOT / "pipeline")
     assert not (tmp_path / "runs").exists()
+
+
+def test_the_grid_overlay_lies_under_every_row(grid_file: Path, tmp_path: Path) -> None:
+    """The grid's overlay reaches every cell, a row's own overlay wins where both set a key, and
+    a grid overlay that changes the mapping gives every row its own cache."""
+    grid_file.write_text(
+        GRID.replace(
+            "\noverlay: {}", "\noverlay: {mapping: {n_bins: 20}, train: {epochs: 2}}", 1
+        ).replace("overlay: {mapping: {method: raw}}", "overlay: {train: {epochs: 3}}")
+    )
+    out = tmp_path / "runs"
+    cells = plan(load_grid(grid_file), BASE_PARAMS, tmp_path / "data", out, ROOT / "pipeline")
+    for cell in cells:
+        params = yaml.safe_load(cell.paths.params_file.read_text())
+        assert params["mapping"]["n_bins"] == 20
+        assert params["train"]["epochs"] == (3 if cell.row.name == "base" else 2)
+        assert cell.paths.mapped == out / cell.row.name / "mapped"
 
 
 def test_the_committed_table3_grid_is_valid_for_params_yaml(tmp_path: Path) -> None:

@@ -188,6 +188,7 @@ name: mini
 scenes: [indoor]
 seeds: [0, 1]
 steps: [depth]
+overlay: {}
 rows:
   - {name: raw, label: "Base", paper: base, overlay: {mapping: {method: raw}}}
   - {name: default, label: "Default", paper: "", overlay: {}}

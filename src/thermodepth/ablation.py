@@ -80,14 +80,19 @@ class Row:
             raise ValueError(f"row name {self.name!r}: letters, digits and _ only")
         if self.paper and self.paper not in PAPER_ABLATION:
             raise ValueError(f"row {self.name}: paper {self.paper!r} not in {list(PAPER_ABLATION)}")
-        touched = sorted(set(self.overlay) & set(DATA_SECTIONS))
-        if touched:
-            raise ValueError(
-                f"row {self.name}: changes {', '.join(touched)} (the data itself); a grid runs "
-                "on the workspace's processed data"
-            )
-        if "seed" in self.overlay.get("train", {}):
-            raise ValueError(f"row {self.name}: train.seed is the grid's `seeds`, not a row's")
+        _check_overlay(self.overlay, f"row {self.name}")
+
+
+def _check_overlay(overlay: dict[str, Any], owner: str) -> None:
+    """Refuse an overlay that changes the processed data or the seed (the grid's ``seeds``)."""
+    touched = sorted(set(overlay) & set(DATA_SECTIONS))
+    if touched:
+        raise ValueError(
+            f"{owner}: changes {', '.join(touched)} (the data itself); a grid runs "
+            "on the workspace's processed data"
+        )
+    if "seed" in overlay.get("train", {}):
+        raise ValueError(f"{owner}: train.seed is the grid's `seeds`, not an overlay's")
 
 
 @dataclass(frozen=True)
@@ -98,10 +103,12 @@ class Grid:
     scenes: list[Literal["indoor", "outdoor"]]
     seeds: list[int]
     steps: list[Literal["depth", "pose"]]  # evaluations after training
+    overlay: dict[str, Any]  # on params.yaml under every row's own (e.g. a pinned budget)
     rows: list[Row]
     claims: list[Claim]  # checked by the verdict
 
     def __post_init__(self) -> None:
+        _check_overlay(self.overlay, f"grid {self.name}")
         if not self.name.replace("_", "").replace("-", "").isalnum():
             raise ValueError(f"name {self.name!r}: letters, digits, - and _ only")
         if not self.rows or not self.seeds or not self.scenes:

@@ -160,14 +160,14 @@ def plan(
     rows = []
     for row in grid.rows:  # validate every row before anything is written
         try:
-            row_params = apply_overlay(base_params, row.overlay)
+            row_params = apply_overlay(apply_overlay(base_params, grid.overlay), row.overlay)
             params_from_dict(row_params, source=f"row {row.name}")
         except ParamsError as err:
             raise StageError(f"grid {grid.name}: {err}") from None
         rows.append((row, row_params))
     cells = []
     for row, row_params in rows:
-        own = "mapping" in row.overlay
+        own = "mapping" in row.overlay or "mapping" in grid.overlay  # not the workspace cache
         mapped = out / row.name / "mapped" if own else data / "mapped"
         if own:
             _write_params(out / row.name / "params.yaml", row_params)
