@@ -59,8 +59,19 @@ def _metrics(abs_rel: float) -> dict[str, float]:
     return {k: abs_rel * (i + 1) for i, k in enumerate(DEPTH_METRIC_KEYS)} | {"n_images": 10}
 
 
+# the training budget of every fake cell (its params.yaml holds only these keys)
+BUDGET = {"train": {"epochs": 5, "epoch_size": 80, "batch_size": 4, "height": 64, "width": 80},
+          "model": {"input_normalization": "fixed"}}  # fmt: skip
+
+
+def _write_budget(seed_dir: Path, epochs: int = 5) -> None:
+    budget = {"train": {**BUDGET["train"], "epochs": epochs}, "model": BUDGET["model"]}
+    (seed_dir / "params.yaml").write_text(yaml.safe_dump(budget))
+
+
 def _write_depth(path: Path, abs_rel: float, layout: float = 0.33) -> None:
-    """A cell's depth metrics and its training metrics (val AbsRel = test AbsRel + 0.01)."""
+    """A cell's depth metrics, its training metrics (val AbsRel = test AbsRel + 0.01) and its
+    params.yaml (:data:`BUDGET`)."""
     group = {
         "ours": _metrics(abs_rel),
         "layout_prior": _metrics(layout),
@@ -72,6 +83,7 @@ def _write_depth(path: Path, abs_rel: float, layout: float = 0.33) -> None:
     train = {"best": {"abs_rel": abs_rel + 0.01}, "layout_prior": {"abs_rel": 0.345},
              "constant_baseline": {"abs_rel": 0.8265}}  # fmt: skip
     path.with_name("train_outdoor.json").write_text(json.dumps(train))
+    _write_budget(path.parent.parent)
 
 
 @pytest.fixture
@@ -154,6 +166,38 @@ def test_one_seed_has_no_spread_and_no_verdict(tmp_path: Path, runs: Path) -> No
     assert "| Base | 0 | 0.400 | 0.800 |" in render_ablation_report(grid, gathered, "src")
     verdict = judge(grid.claims[0], "outdoor_night", gathered)
     assert verdict is not None and verdict.outcome == "too few seeds"
+
+
+def test_the_report_states_the_cells_budget(grid_file: Path, runs: Path) -> None:
+    grid = load_grid(grid_file)
+    gathered = gather(grid, runs)
+    assert gathered.budget["tctr"] == {"train.epochs": 5, "train.epoch_size": 80,
+        "train.batch_size": 4, "train.height": 64, "train.width": 80,
+        "model.input_normalization": "fixed"}  # fmt: skip
+    text = render_ablation_report(grid, gathered, "src")
+    assert "5 epochs × 80 (400 iterations), batch 4, 64×80, input `fixed`, every row." in text
+    # a row trained longer: one line per row, each with its own budget
+    for seed in (0, 1, 2):
+        _write_budget(runs / "lde" / f"seed{seed}", epochs=8)
+    text = render_ablation_report(grid, gather(grid, runs), "src")
+    assert "every row" not in text
+    assert "- + LDE: 8 epochs × 80 (640 iterations), batch 4, 64×80, input `fixed`" in text
+    assert "- Base: 5 epochs × 80 (400 iterations)" in text
+
+
+def test_cells_of_one_row_with_other_budgets_or_no_params_are_refused(
+    grid_file: Path, runs: Path
+) -> None:
+    grid = load_grid(grid_file)
+    _write_budget(runs / "lde" / "seed1", epochs=8)
+    with pytest.raises(StageError, match=r"lde/seed1/params.yaml: its budget .* differs"):
+        gather(grid, runs)
+    (runs / "lde" / "seed1" / "params.yaml").unlink()
+    with pytest.raises(StageError, match=r"lde/seed1/params.yaml: file not found"):
+        gather(grid, runs)
+    (runs / "lde" / "seed1" / "params.yaml").write_text("train: {epochs: 5}\n")
+    with pytest.raises(StageError, match=r"seed1/params.yaml: not a cell's params file"):
+        gather(grid, runs)
 
 
 def test_baselines_from_other_frames_are_refused(grid_file: Path, runs: Path) -> None:

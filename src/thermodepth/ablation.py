@@ -34,7 +34,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from thermodepth.config import from_mapping, load_yaml_file
+from thermodepth.config import ParamsError, from_mapping, load_yaml_file
 from thermodepth.fileio import write_json, write_text
 from thermodepth.metric_keys import CONSTANT, LAYOUT, OURS
 from thermodepth.stage import StageError
@@ -51,6 +51,16 @@ PAPER_ABLATION: dict[str, tuple[float, ...]] = {
     "n_bins_40": (0.112, 0.811, 4.228, 0.155, 0.884, 0.979, 0.993),
 }
 DATA_SECTIONS = ("synth", "extract")  # params sections that change the processed data itself
+# What a cell's training budget is, from its params.yaml: (section, key) pairs, printed by the
+# report so that the committed tables say what they were trained with
+BUDGET_KEYS: tuple[tuple[str, str], ...] = (
+    ("train", "epochs"),
+    ("train", "epoch_size"),
+    ("train", "batch_size"),
+    ("train", "height"),
+    ("train", "width"),
+    ("model", "input_normalization"),
+)
 # Table III's columns: (metrics key, header), in the order of PAPER_ABLATION's values
 TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
     ("abs_rel", "AbsRel"),
@@ -158,8 +168,9 @@ class Gathered:
     (in seed order, the seeds in ``seeds[row][group]``), ``baselines[group][name]`` the
     baselines (identical in every cell); ``val[row][scene]`` the best validation AbsRel of each
     of those cells' training (``{"seeds": [...], "abs_rel": [...]}``, what ``best_depth.pt`` was
-    chosen on) and ``val_baselines[scene]`` the validation baselines' AbsRel. Stored as
-    ``ablations/<grid>.runs.json``."""
+    chosen on) and ``val_baselines[scene]`` the validation baselines' AbsRel; ``budget[row]``
+    the training budget of the row's cells (:data:`BUDGET_KEYS` of their ``params.yaml``,
+    ``"section.key"`` → value). Stored as ``ablations/<grid>.runs.json``."""
 
     grid: str
     cells: dict[str, dict[str, list[dict[str, float]]]]
@@ -167,6 +178,20 @@ class Gathered:
     baselines: dict[str, dict[str, dict[str, float]]]
     val: dict[str, dict[str, dict[str, list[float]]]]
     val_baselines: dict[str, dict[str, float]]
+    budget: dict[str, dict[str, Any]]
+
+
+def cell_budget(params_path: Path) -> dict[str, Any]:
+    """The :data:`BUDGET_KEYS` of a cell's merged ``params.yaml`` (``"train.epochs"`` → 5, ...).
+
+    Raises StageError naming the file when it is missing or lacks one of the keys."""
+    try:
+        data = load_yaml_file(params_path, "cell params file")
+        return {f"{sec}.{key}": data[sec][key] for sec, key in BUDGET_KEYS}
+    except ParamsError as err:
+        raise StageError(str(err)) from None
+    except (KeyError, TypeError) as err:
+        raise StageError(f"{params_path}: not a cell's params file (no {err})") from None
 
 
 def gather(grid: Grid, out: Path) -> Gathered:
@@ -181,6 +206,7 @@ def gather(grid: Grid, out: Path) -> Gathered:
     baselines: dict[str, dict[str, dict[str, float]]] = {}
     val: dict[str, dict[str, dict[str, list[float]]]] = {}
     val_baselines: dict[str, dict[str, float]] = {}
+    budget: dict[str, dict[str, Any]] = {}
     first: dict[str, Path] = {}
     for row in grid.rows:
         cells[row.name], seeds[row.name], val[row.name] = {}, {}, {}
@@ -204,6 +230,13 @@ def gather(grid: Grid, out: Path) -> Gathered:
                     })  # fmt: skip
                 except (OSError, ValueError, KeyError, TypeError) as err:
                     raise StageError(f"{train}: not a training metrics file ({err!r})") from None
+                params_path = seed_dir(out, row.name, seed) / "params.yaml"
+                cell = cell_budget(params_path)
+                if budget.setdefault(row.name, cell) != cell:
+                    raise StageError(
+                        f"{params_path}: its budget {cell} differs from the other cells of row "
+                        f"{row.name} ({budget[row.name]}); rerun that row"
+                    )
                 entry_val = val[row.name].setdefault(scene, {"seeds": [], "abs_rel": []})
                 entry_val["seeds"].append(seed)
                 entry_val["abs_rel"].append(best)
@@ -218,7 +251,7 @@ def gather(grid: Grid, out: Path) -> Gathered:
                             f"{path}: its {group} baselines differ from {first[group]}'s: the "
                             "cells were not evaluated on the same frames"
                         )
-    return Gathered(grid.name, cells, seeds, baselines, val, val_baselines)
+    return Gathered(grid.name, cells, seeds, baselines, val, val_baselines, budget)
 
 
 def write_gathered(path: str | Path, gathered: Gathered) -> None:
@@ -248,6 +281,7 @@ def read_gathered(path: str | Path, grid: Grid) -> Gathered:
         gathered.cells.setdefault(row.name, {})
         gathered.seeds.setdefault(row.name, {})
         gathered.val.setdefault(row.name, {})
+        gathered.budget.setdefault(row.name, {})
     return gathered
 
 
@@ -323,6 +357,7 @@ def render_ablation_report(
         "group results). The paper's rows are its own Table III (real ViViD outdoor test set, "
         "200 epochs at 256×320): for reference, not comparable.",
         "",
+        *_budget_lines(grid, gathered),
     ]
     groups = [g for s in grid.scenes for g in depth_groups(s)]
     for group in groups:
@@ -388,6 +423,30 @@ def render_ablation_report(
                 f"{v.worse_mean - v.better_mean:+.4f} | {v.spread:.4f} | **{v.outcome}** |"
             )
     return "\n".join(lines) + "\n"
+
+
+def _budget_text(budget: Mapping[str, Any]) -> str:
+    epochs, size = budget["train.epochs"], budget["train.epoch_size"]
+    iterations = f"{epochs * size} iterations" if size else "full passes"
+    return (
+        f"{epochs} epochs × {size} ({iterations}), batch {budget['train.batch_size']}, "
+        f"{budget['train.height']}×{budget['train.width']}, input "
+        f"`{budget['model.input_normalization']}`"
+    )
+
+
+def _budget_lines(grid: Grid, gathered: Gathered) -> list[str]:
+    """The training budget the cells ran with (one line if every row shares it)."""
+    found = {r.name: gathered.budget[r.name] for r in grid.rows if gathered.budget.get(r.name)}
+    if not found:
+        return []
+    head = "Training budget (`train.epochs × epoch_size`, batch, resolution, input; each cell's "
+    head += "params.yaml)"
+    texts = {name: _budget_text(b) for name, b in found.items()}
+    if len(set(texts.values())) == 1:
+        return [f"{head}: {next(iter(texts.values()))}, every row.", ""]
+    labels = {r.name: r.label for r in grid.rows}
+    return [f"{head}:", "", *(f"- {labels[n]}: {t}" for n, t in texts.items()), ""]
 
 
 def plot_ablation(grid: Grid, gathered: Gathered, path: Path) -> Path:
