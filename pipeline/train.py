@@ -41,6 +41,12 @@ def main() -> None:
         "--curves", type=Path, default=None, help="per-epoch curves TSV (default: --metrics .tsv)"
     )
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
+    parser.add_argument(
+        "--keep-complete",
+        action="store_true",
+        help="keep a finished run of the same params and data (write its outputs again) "
+        "instead of retraining it (tools/run_profile.py)",
+    )
     args = parser.parse_args()
     params = load_params(args.params)
     paths = TrainPaths(
@@ -68,7 +74,7 @@ def main() -> None:
         else contextlib.nullcontext()
     )
     with lock:
-        train(paths, args.scene, params)
+        train(paths, args.scene, params, keep_complete=args.keep_complete)
 
 
 if __name__ == "__main__":

@@ -173,22 +173,24 @@ def test_run_profile_trains_and_reports_beside_the_pipeline(project: Path) -> No
     assert "(../runs/seed1/figures/depth_indoor.png)" in text  # links relative to the markdown
     assert "## Pose (Table II layout)" in text
     assert _changed_stages(project) == set()  # the workspace's DVC outputs are untouched
-    # the same command again: every step is done, nothing retrains (no checkpoint moved aside)
+    # the same command again: the finished trainings are kept (nothing moved aside or
+    # retrained), the evaluations rerun and give the same tables
     last = (run / "checkpoints" / "indoor" / "last.pt").read_bytes()
     proc = _run_profile(
         project, "seed1.yaml", "--out", "runs/seed1", "--results", str(results), "--parallel"
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "train indoor: done" in proc.stdout and "pose outdoor: done" in proc.stdout
-    assert "$ " not in proc.stdout, proc.stdout  # no step ran
+    for scene in ("indoor", "outdoor"):
+        log = (run / "logs" / f"train_{scene}.log").read_text()
+        assert "kept, not retrained" in log, log
     assert (run / "checkpoints" / "indoor" / "last.pt").read_bytes() == last
     assert not list((run / "checkpoints").glob("*.previous"))
     assert results.read_text() == text
-    # another profile in the same folder: its stale metrics go and every step reruns
+    # another profile in the same folder retrains, and keeps the earlier run aside
     (project / "seed1.yaml").write_text("train:\n  seed: 2\nmapping:\n  n_bins: 20\n")
     proc = _run_profile(project, "seed1.yaml", "--out", "runs/seed1", "--scenes", "indoor")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "done" not in proc.stdout and "train.py" in proc.stdout
+    assert "params changed" in (run / "logs" / "train_indoor.log").read_text()
     assert (run / "checkpoints" / "indoor.previous").is_dir()  # the seed-1 run, kept
 
 

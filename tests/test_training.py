@@ -36,6 +36,7 @@ from thermodepth.training.loop import TrainPaths, data_fingerprint, train
 from thermodepth.training.resume import (
     decide_resume,
     epoch_times_path,
+    previous_dir,
     read_epoch_times,
     write_epoch_times,
 )
@@ -644,6 +645,15 @@ def test_resume_after_stop_equals_uninterrupted(
     # the stopped run's wall time of epoch 1 survives the resume (last.pt does not hold it)
     seconds = [float(row.split("\t")[-1]) for row in paths.curves.read_text().splitlines()[1:]]
     assert len(seconds) == 3 and all(s > 0 for s in seconds), seconds  # NaN > 0 is False
+    # the finished run again with keep_complete: nothing trains, the same outputs come back
+    last = (paths.checkpoint_dir / "last.pt").read_bytes()
+    paths.metrics_path.unlink()
+    again = train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False,
+                  keep_complete=True)  # fmt: skip
+    assert "kept, not retrained" in capsys.readouterr().out
+    assert again == reference[1] and json.loads(paths.metrics_path.read_text()) == again
+    assert (paths.checkpoint_dir / "last.pt").read_bytes() == last
+    assert not previous_dir(paths.checkpoint_dir).exists()
 
 
 def _sha256(path: Path) -> str:
@@ -733,7 +743,12 @@ def test_changed_params_start_fresh_and_keep_the_old(
     assert decision.moved_to is not None and (decision.moved_to / "last.pt").is_file()
     assert not list(ckdir.glob("*.pt"))
 
-    # Same params but a finished run: retrain (and again keep the old one).
+    # Same params but a finished run: retrain (and again keep the old one) ...
+    shutil.copytree(reference[0].checkpoint_dir, ckdir, dirs_exist_ok=True)
+    kept = decide_resume(ckdir, tiny_params, SCENE, fingerprint, keep_complete=True)
+    assert kept.state is not None and "kept, not retrained" in kept.message  # ... unless asked
+    assert kept.moved_to is None and (ckdir / "last.pt").is_file()
+    assert decide_resume(ckdir, tiny_params, SCENE, "other data", True).state is None
     shutil.copytree(reference[0].checkpoint_dir, ckdir, dirs_exist_ok=True)
     decision = decide_resume(ckdir, tiny_params, SCENE, fingerprint)
     assert decision.state is None and "complete" in decision.message

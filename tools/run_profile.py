@@ -8,9 +8,9 @@ merged params into ``--out`` (default ``runs/<profile name>``): ``params.yaml``,
 (``--figures``, default ``<out>/figures``), and writes the results tables (the ``report``
 stage's layout) to ``--results`` (default ``<out>/results.md``). The DVC outputs of the
 workspace are not touched, so ``dvc status`` stays clean. Training resumes from
-``<out>/checkpoints`` like the train stage. Run again with the same profile and params, it
-skips the steps whose metrics exist (``--force`` reruns them: a finished training starts
-over); with other params every step reruns. ``--parallel`` trains the scenes at the same time
+``<out>/checkpoints`` like the train stage, and a *finished* training of the same params and
+data is kept (``pipeline/train.py --keep-complete``: its outputs are written again, the
+evaluations rerun) unless ``--retrain``. ``--parallel`` trains the scenes at the same time
 (one thread each: the 2-core default). MLflow logs to the project's store as usual.
 
 A profile that changes ``mapping`` (e.g. the mapping ablation, ``mapping.method: raw``) gets its
@@ -27,7 +27,6 @@ experiment, ``dvc exp run $(python tools/apply_profile.py PROFILE --exp-args)``)
 from __future__ import annotations
 
 import argparse
-import itertools
 import os
 from pathlib import Path
 
@@ -61,7 +60,7 @@ def main() -> None:
     parser.add_argument("--scenes", nargs="+", choices=SCENE_TYPES, default=list(SCENE_TYPES))
     parser.add_argument("--parallel", action="store_true", help="train the scenes concurrently")
     parser.add_argument(
-        "--force", action="store_true", help="rerun the steps whose metrics already exist"
+        "--retrain", action="store_true", help="retrain a finished run of the same params"
     )
     args = parser.parse_args()
 
@@ -89,29 +88,16 @@ def main() -> None:
     figures.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     params_file = out / "params.yaml"
-    try:
-        previous = yaml.safe_load(params_file.read_text()) if params_file.is_file() else None
-    except yaml.YAMLError:
-        previous = None  # not ours: rerun everything
-    # The same profile again: the steps whose metrics exist are done (a finished training would
-    # otherwise start over). Other params: every step reruns, so stale metrics go first.
-    reuse = previous == merged and not args.force
-    if not reuse:
-        for step, scene in itertools.product(("train", "depth", "pose"), args.scenes):
-            out_metrics = out / "metrics" / f"{step}_{scene}.json"
-            out_metrics.unlink(missing_ok=True)
     write_text(params_file, yaml.safe_dump(merged, sort_keys=False))
 
     paths = RunPaths(ROOT / "pipeline", processed, mapped, out, figures)
     env = {ENV_EXPERIMENT: args.profile.stem}  # MLflow tag of every run
 
     def stage(step: str, scene: str) -> dict[str, list[str]]:
-        """``{"<step>_<scene>": command line}`` of one step; ``{}`` when it is done already."""
-        done = mapped / scene / "manifest.json" if step == "map" else paths.metrics(step, scene)
-        if reuse and done.is_file():
-            print(f"{step} {scene}: done ({done}); --force reruns it")
-            return {}
+        """``{"<step>_<scene>": command line}`` of one step."""
         cmd = map_command(paths, scene) if step == "map" else step_command(step, scene, paths)
+        if step == "train" and not args.retrain:
+            cmd.append("--keep-complete")  # the train step decides, by params and data
         return {f"{step}_{scene}": cmd}
 
     if own_maps:

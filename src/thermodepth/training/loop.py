@@ -408,6 +408,7 @@ def train(
     project_root: Path | None = None,
     stop_after_epoch: int | None = None,
     progress: bool = True,
+    keep_complete: bool = False,
 ) -> dict[str, Any]:
     """Run (or resume) training of one scene type and write the stage outputs.
 
@@ -419,6 +420,9 @@ def train(
         stop_after_epoch: test hook — return right after the checkpoint of this epoch is written,
             as if the process had been killed there (no final outputs).
         progress: show tqdm bars.
+        keep_complete: a finished run of the same params and data in ``paths.checkpoint_dir``
+            is kept and its outputs written again, instead of retrained
+            (:func:`~thermodepth.training.resume.decide_resume`).
 
     Returns:
         The metrics written to ``paths.metrics_path`` (empty when stopped early, and on every
@@ -432,7 +436,10 @@ def train(
     torch.set_num_threads(tp.threads)
     # the one device rule (train, eval, infer); each rank of a CUDA job takes GPU LOCAL_RANK
     with distributed.process_group(tp, resolve_device(tp.device)) as (ranks, device):
-        return _train(paths, scene, params, ranks, device, project_root, stop_after_epoch, progress)
+        return _train(
+            paths, scene, params, ranks, device, project_root, stop_after_epoch, progress,
+            keep_complete,
+        )  # fmt: skip
 
 
 def _train(
@@ -444,6 +451,7 @@ def _train(
     project_root: Path | None,
     stop_after_epoch: int | None,
     progress: bool,
+    keep_complete: bool,
 ) -> dict[str, Any]:
     tp = params.train
     main = ranks.is_main
@@ -456,7 +464,7 @@ def _train(
     if main:
         data_hash = data_fingerprint(paths, scene, train_seqs + val_seqs)
         fingerprints = {"data_fingerprint": data_hash, "code_fingerprint": code_fingerprint()}
-        decision = decide_resume(paths.checkpoint_dir, params, scene, data_hash)
+        decision = decide_resume(paths.checkpoint_dir, params, scene, data_hash, keep_complete)
         print(f"train {scene}: {decision.message}")
         paths.checkpoint_dir.mkdir(parents=True, exist_ok=True)
         resume_message, resume_state = decision.message, decision.state

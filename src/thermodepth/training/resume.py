@@ -204,12 +204,20 @@ def prune_previous(checkpoint_dir: Path, keep: int) -> list[Path]:
 
 
 def decide_resume(
-    checkpoint_dir: Path, params: Params, scene: str, data_fingerprint: str
+    checkpoint_dir: Path,
+    params: Params,
+    scene: str,
+    data_fingerprint: str,
+    keep_complete: bool = False,
 ) -> ResumeDecision:
     """Continue from ``last.pt`` if it is an unfinished run of the same params and data.
 
     Otherwise move existing checkpoints aside (:func:`set_aside`) and start fresh; the returned
-    message says which and why (printed by the training loop).
+    message says which and why (printed by the training loop). A *finished* run of the same
+    params and data is retrained (what a DVC rerun of the stage asks for), unless
+    ``keep_complete``: then it is continued like an unfinished one, with no epoch left to train
+    (the loop only writes its outputs again; ``pipeline/train.py --keep-complete``, used by
+    ``tools/run_profile.py``).
     """
     last = checkpoint_path(checkpoint_dir, "last")
     if not last.exists():
@@ -230,7 +238,7 @@ def decide_resume(
             reason = f"params changed ({shown})"
         elif state.get("data_fingerprint") != data_fingerprint:
             reason = "the processed data or the mapping cache changed"
-        elif int(state["epoch"]) >= params.train.epochs:
+        elif int(state["epoch"]) >= params.train.epochs and not keep_complete:
             reason = (
                 f"the run in {checkpoint_dir} is complete ({state['epoch']} epochs); retraining"
             )
@@ -241,10 +249,14 @@ def decide_resume(
                 "; note: the thermodepth code changed since this checkpoint (remove "
                 f"{checkpoint_dir} to start fresh with the new code)"
             )
-        return ResumeDecision(
-            state,
-            f"resuming from {last} (epoch {state['epoch']}/{params.train.epochs}){note}",
-        )
+        if int(state["epoch"]) >= params.train.epochs:
+            what = (
+                f"the run in {checkpoint_dir} is complete ({state['epoch']} epochs) with these "
+                "params and data: kept, not retrained (its outputs are written again)"
+            )
+        else:
+            what = f"resuming from {last} (epoch {state['epoch']}/{params.train.epochs})"
+        return ResumeDecision(state, what + note)
     moved, note = _set_aside_note(checkpoint_dir, params.train.keep_previous)
     return ResumeDecision(None, f"starting a new run: {reason}{note}", moved)
 
