@@ -1,6 +1,6 @@
-"""Helpers of the hardening tests (test_hardening*.py): run a stage script or ``thermodepth
-infer`` in process the way its shell entry point would, hash folder trees, and fabricate hostile
-inputs."""
+"""Helpers of the hardening tests (test_hardening*.py): run a stage script, a tools/ script or
+``thermodepth infer`` in process the way its shell entry point would, hash folder trees, and
+fabricate hostile inputs."""
 
 from __future__ import annotations
 
@@ -52,6 +52,21 @@ def run_script(script: str, *args: str | Path) -> Outcome:
     finally:
         sys.argv = argv
     return Outcome(code, err.getvalue(), escaped)
+
+
+def run_tool(script: str, *args: str | Path) -> tuple[int, str, str]:
+    """``python tools/<script> ARGS`` in this process (its ``run_stage`` boundary included):
+    exit code, stdout, stderr."""
+    argv, sys.argv = sys.argv, [str(ROOT / "tools" / script), *map(str, args)]
+    out, err, code = io.StringIO(), io.StringIO(), 0
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            runpy.run_path(sys.argv[0], run_name="__main__")
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        sys.argv = argv
+    return code, out.getvalue(), err.getvalue()
 
 
 def run_infer(*args: str | Path) -> Outcome:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import yaml
 
+from hardening_helpers import run_tool
 from thermodepth.config import apply_overlay, load_yaml_file
 from thermodepth.params import load_params
 
@@ -96,24 +97,6 @@ def test_upstream_profile_selects_the_official_value_of_every_switch() -> None:
     assert not wrong, f"profiles/upstream.yaml leaves these off the official value: {wrong}"
 
 
-def _run_tool(script: str, *args: str | Path) -> tuple[int, str, str]:
-    """``python tools/<script> ARGS`` in this process (its ``run_stage`` boundary included)."""
-    import contextlib
-    import io
-    import runpy
-
-    argv, sys.argv = sys.argv, [str(ROOT / "tools" / script), *map(str, args)]
-    out, err, code = io.StringIO(), io.StringIO(), 0
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            runpy.run_path(sys.argv[0], run_name="__main__")
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        sys.argv = argv
-    return code, out.getvalue(), err.getvalue()
-
-
 def test_sensor_variant_rerenders_only_the_test_frames(tmp_path: Path) -> None:
     """tools/sensor_variant.py on a small synthetic dataset: flir14 (the default response)
     reproduces the processed test frames bit for bit, tlinear16 changes them into centi-kelvin,
@@ -144,7 +127,7 @@ def test_sensor_variant_rerenders_only_the_test_frames(tmp_path: Path) -> None:
 
     same, ck = tmp_path / "flir14", tmp_path / "tlinear16"
     for out, sensor in ((same, "flir14"), (ck, "tlinear16")):
-        code, _, err = _run_tool(
+        code, _, err = run_tool(
             "sensor_variant.py", processed, out, "--sensor", sensor, "--params", params_file
         )
         assert code == 0, err
@@ -162,7 +145,7 @@ def test_sensor_variant_rerenders_only_the_test_frames(tmp_path: Path) -> None:
     wrong = tmp_path / "wrong.yaml"
     other = dataclasses.replace(params, synth=dataclasses.replace(synth, seed=1))
     wrong.write_text(yaml.safe_dump(to_dict(other)))
-    code, _, err = _run_tool(
+    code, _, err = run_tool(
         "sensor_variant.py", processed, tmp_path / "x", "--sensor", "lepton14", "--params", wrong
     )
     assert code == 1 and "trajectory rendered from these params differs" in err
