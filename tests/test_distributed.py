@@ -287,17 +287,8 @@ def _shard_reference(
     )
     cache = open_cache(data[1])
     seqs = ds.processed_sequences(data[0], cache.sequences_in("train"))
-    dataset = ds.GroupDataset(
-        seqs,
-        cache,
-        ds.Augmentation(tp.height, tp.width, tp.flip, tp.max_scale_crop),
-        params.model.input_mean,
-        params.model.input_std,
-        params.model.input_normalization,
-        params.model.input_units,
-        seed=tp.seed,
-        loss_image_order=tp.loss_image_order,
-        mapper=GroupMapping.from_params(params.mapping, SCENE),
+    dataset = ds.GroupDataset.from_params(
+        seqs, cache, params, SCENE, mapper=GroupMapping.from_params(params.mapping, SCENE)
     )
     seed_everything(tp.seed)
     model, optimizer = _make_model(one, torch.device("cpu"))

@@ -222,24 +222,6 @@ def measure_group(
     return cosine, agreement, ratio
 
 
-def _sequence_dataset(
-    seq: ProcessedSequence, cache: MappingCache, params: Params, mapper: GroupMapping
-) -> GroupDataset:
-    tp = params.train
-    return GroupDataset(
-        [seq],
-        cache,
-        Augmentation(tp.height, tp.width, tp.flip, tp.max_scale_crop, enabled=False),
-        params.model.input_mean,
-        params.model.input_std,
-        params.model.input_normalization,
-        params.model.input_units,
-        seed=tp.seed,
-        loss_image_order=tp.loss_image_order,
-        mapper=mapper,
-    )
-
-
 def measure_loss_signal(
     sequences: Sequence[ProcessedSequence],
     cache: MappingCache,
@@ -292,7 +274,10 @@ def measure_loss_signal(
             raise ValueError(
                 f"{seq.path}: frames {seq.shape} but the layout prior is {prior.shape}"
             )
-        datasets = {m: _sequence_dataset(seq, cache, params, mappers[m]) for m in methods}
+        datasets = {
+            m: GroupDataset.from_params([seq], cache, params, scene, False, mappers[m])
+            for m in methods
+        }
         window = draw_window(np.random.default_rng(0), no_augmentation, *seq.shape)
         small_prior = apply_window(prior[None], window, tp.height, tp.width, nearest=True)[0]
         world = np.concatenate([seq.poses, np.tile([[[0.0, 0.0, 0.0, 1.0]]], (len(seq), 1, 1))], 1)

@@ -42,8 +42,8 @@ from thermodepth.camera import crop_intrinsics, flip_intrinsics, scale_intrinsic
 from thermodepth.data.preprocess import raw_to_input, resize_thermal
 from thermodepth.data.processed import ProcessedSequence, load_sequence
 from thermodepth.mapcache import MappingCache
-from thermodepth.mapping import Mapper
-from thermodepth.params import InputNormalization, InputUnits, LossImageOrder
+from thermodepth.mapping import GroupMapping, Mapper
+from thermodepth.params import InputNormalization, InputUnits, LossImageOrder, Params
 
 # Distinct stream tags so the sampler's and the augmentation's generators never coincide.
 _STREAM_SAMPLER = 1
@@ -217,6 +217,42 @@ class GroupDataset(torch.utils.data.Dataset):
                     f" beyond the {len(self.sequences[si])} processed frames (stale cache?)"
                 )
             self._items.extend((si, g) for g in range(groups.shape[0]))
+
+    @classmethod
+    def from_params(
+        cls,
+        sequences: Sequence[ProcessedSequence],
+        cache: MappingCache,
+        params: Params,
+        scene: str,
+        augment: bool = True,
+        mapper: Mapper | None = None,
+    ) -> GroupDataset:
+        """The training's dataset of ``sequences`` from a run's params (``train``, ``model``).
+
+        ``augment=False`` only resizes (validation-style). ``mapper`` defaults to the map stage's
+        mapping of ``scene`` under ``augment_then_map`` and to the cache under
+        ``map_then_augment``; given, it maps every sample on the fly (another method, tests).
+        GT depth is included in supervised mode.
+        """
+        tp = params.train
+        if mapper is None and tp.loss_image_order == "augment_then_map":
+            # each augmented group is mapped with the map stage's function and params
+            mapper = GroupMapping.from_params(params.mapping, scene)
+        return cls(
+            sequences,
+            cache,
+            Augmentation(tp.height, tp.width, tp.flip, tp.max_scale_crop, enabled=augment),
+            params.model.input_mean,
+            params.model.input_std,
+            params.model.input_normalization,
+            params.model.input_units,
+            seed=tp.seed,
+            with_depth=tp.mode == "supervised",
+            loss_image_order=tp.loss_image_order,
+            mapper=mapper,
+            pose_input_scale=params.model.pose_input_scale,
+        )
 
     def __len__(self) -> int:
         return len(self._items)

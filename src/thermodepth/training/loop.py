@@ -36,14 +36,12 @@ from thermodepth.data.units import InputRange, training_input_range
 from thermodepth.fileio import sha256_file, write_json
 from thermodepth.losses import compute_losses, supervised_loss
 from thermodepth.mapcache import MANIFEST, MappingCache, open_cache
-from thermodepth.mapping import GroupMapping
 from thermodepth.models import DepthPoseNet, PoseFrames
 from thermodepth.params import Params
 from thermodepth.predict import resolve_device
 from thermodepth.stage import StageError
 from thermodepth.training import distributed
 from thermodepth.training.dataset import (
-    Augmentation,
     GroupDataset,
     make_loader,
     processed_sequences,
@@ -486,23 +484,7 @@ def _train(
             )
     parallel = _data_parallel(model, params, ranks, device)
 
-    dataset = GroupDataset(
-        train_seqs,
-        cache,
-        Augmentation(tp.height, tp.width, tp.flip, tp.max_scale_crop),
-        params.model.input_mean,
-        params.model.input_std,
-        params.model.input_normalization,
-        params.model.input_units,
-        seed=tp.seed,
-        with_depth=tp.mode == "supervised",
-        loss_image_order=tp.loss_image_order,
-        pose_input_scale=params.model.pose_input_scale,
-        # augment_then_map maps each augmented group with the map stage's function and params.
-        mapper=GroupMapping.from_params(params.mapping, scene)
-        if tp.loss_image_order == "augment_then_map"
-        else None,
-    )
+    dataset = GroupDataset.from_params(train_seqs, cache, params, scene)
     # epoch_size 0: one pass over the training groups per epoch (upstream's --epoch-size 0).
     iterations = tp.epoch_size or max(1, len(dataset) // tp.batch_size)
     if not main:

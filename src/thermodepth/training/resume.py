@@ -230,6 +230,7 @@ def decide_resume(
         state = load_checkpoint(last)
     except CheckpointError as err:
         reason = f"unreadable checkpoint ({err})"
+    complete = state is not None and int(state["epoch"]) >= params.train.epochs
     if state is not None:
         current = config.to_dict(params)
         diffs = _differences(state["params"], current, scene)
@@ -238,7 +239,7 @@ def decide_resume(
             reason = f"params changed ({shown})"
         elif state.get("data_fingerprint") != data_fingerprint:
             reason = "the processed data or the mapping cache changed"
-        elif int(state["epoch"]) >= params.train.epochs and not keep_complete:
+        elif complete and not keep_complete:
             reason = (
                 f"the run in {checkpoint_dir} is complete ({state['epoch']} epochs); retraining"
             )
@@ -249,7 +250,7 @@ def decide_resume(
                 "; note: the thermodepth code changed since this checkpoint (remove "
                 f"{checkpoint_dir} to start fresh with the new code)"
             )
-        if int(state["epoch"]) >= params.train.epochs:
+        if complete:
             what = (
                 f"the run in {checkpoint_dir} is complete ({state['epoch']} epochs) with these "
                 "params and data: kept, not retrained (its outputs are written again)"
