@@ -28,6 +28,7 @@ describe the loss images and the data, before any training.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,7 +38,7 @@ import torch
 from tqdm import tqdm
 
 from thermodepth.data.processed import ProcessedSequence
-from thermodepth.geometry import mat2pose_vec
+from thermodepth.geometry import mat2pose_vec, relative_pose
 from thermodepth.losses import loss_image, pair_losses
 from thermodepth.mapcache import MappingCache
 from thermodepth.mapping import METHODS, GroupMapping
@@ -186,7 +187,11 @@ def measure_group(
         [median_scaled(prior, g, v) if v.any() else prior for g, v in zip(gt, valid, strict=True)]
     )
     img = loss_image(images, params.loss.image_normalization)
-    poses = [torch.as_tensor(np.asarray(T, dtype=np.float32)) for T in ref_T_tgt]
+    # the GT pose vector of each reference
+    pose_vecs = {
+        r: mat2pose_vec(torch.as_tensor(np.asarray(ref_T_tgt[r], dtype=np.float32))[None])[0]
+        for r in refs
+    }
     cosine: dict[float, float] = {}
     agreement: dict[float, float | None] = {}
     rec_at: dict[float, float] = {}
@@ -196,7 +201,7 @@ def measure_group(
         cos: list[float] = []
         rec = torch.zeros(())
         for r in refs:
-            pose = mat2pose_vec(poses[r][None])[0]
+            pose = pose_vecs[r]
             rec = rec + _reconstruction(img, log_d.exp(), r, pose, K, params)
             t_gt = pose[:3].double().numpy()
             for axis in TURN_AXES:
@@ -261,9 +266,7 @@ def measure_loss_signal(
     valid_range = (params.eval.min_depth, params.eval.max_depth[scene])
     no_augmentation = Augmentation(tp.height, tp.width, False, 0.0, enabled=False)
     mappers = {
-        m: GroupMapping(
-            m, params.mapping.n_bins, params.mapping.clip_for(scene), params.mapping.tile_grid
-        )
+        m: GroupMapping.from_params(dataclasses.replace(params.mapping, method=m), scene)
         for m in methods
     }
     signals = {m: MethodSignal() for m in methods}
@@ -280,14 +283,16 @@ def measure_loss_signal(
         }
         window = draw_window(np.random.default_rng(0), no_augmentation, *seq.shape)
         small_prior = apply_window(prior[None], window, tp.height, tp.width, nearest=True)[0]
-        world = np.concatenate([seq.poses, np.tile([[[0.0, 0.0, 0.0, 1.0]]], (len(seq), 1, 1))], 1)
+        world_T_cam = torch.from_numpy(seq.poses)  # float64 [N, 3, 4]
         index = cache.index(seq.name)
         for g in range(0, len(index), stride):
             positions = [int(p) for p in index[g]]
             gt = np.stack([seq.read_depth(p) for p in positions])
             gt = apply_window(gt, window, tp.height, tp.width, nearest=True)
             mid = positions[len(positions) // 2]
-            ref_T_tgt = [np.linalg.inv(world[p]) @ world[mid] for p in positions]
+            ref_T_tgt = list(
+                relative_pose(world_T_cam[[mid] * len(positions)], world_T_cam[positions]).numpy()
+            )
             for method, signal in signals.items():
                 sample = datasets[method][(0, g)]
                 images, K = sample["images"], sample["K"]
