@@ -36,37 +36,40 @@ class Outcome:
         return [ln for ln in self.stderr.splitlines() if ln.startswith("error:")]
 
 
-def run_script(script: str, *args: str | Path) -> Outcome:
-    """``python pipeline/<script> ARGS`` in this process (``run_stage`` included): exit code,
-    stderr, and any exception that escaped the stage boundary (it would print a traceback)."""
-    argv, sys.argv = sys.argv, [str(PIPELINE / script), *map(str, args)]
-    err = io.StringIO()
+def _run_path(
+    path: Path, args: tuple[str | Path, ...]
+) -> tuple[int, str, str, BaseException | None]:
+    """``python PATH ARGS`` in this process: exit code, stdout, stderr, and any exception that
+    escaped its ``run_stage`` boundary (code -1; it would print a traceback)."""
+    argv, sys.argv = sys.argv, [str(path), *map(str, args)]
+    out, err = io.StringIO(), io.StringIO()
     code, escaped = 0, None
     try:
-        with contextlib.redirect_stderr(err):
-            runpy.run_path(str(PIPELINE / script), run_name="__main__")
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            runpy.run_path(str(path), run_name="__main__")
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else 1
     except BaseException as exc:
         code, escaped = -1, exc
     finally:
         sys.argv = argv
-    return Outcome(code, err.getvalue(), escaped)
+    return code, out.getvalue(), err.getvalue(), escaped
+
+
+def run_script(script: str, *args: str | Path) -> Outcome:
+    """``python pipeline/<script> ARGS`` in this process (``run_stage`` included): exit code,
+    stderr, and any exception that escaped the stage boundary (it would print a traceback)."""
+    code, _, err, escaped = _run_path(PIPELINE / script, args)
+    return Outcome(code, err, escaped)
 
 
 def run_tool(script: str, *args: str | Path) -> tuple[int, str, str]:
     """``python tools/<script> ARGS`` in this process (its ``run_stage`` boundary included):
-    exit code, stdout, stderr."""
-    argv, sys.argv = sys.argv, [str(ROOT / "tools" / script), *map(str, args)]
-    out, err, code = io.StringIO(), io.StringIO(), 0
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            runpy.run_path(sys.argv[0], run_name="__main__")
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        sys.argv = argv
-    return code, out.getvalue(), err.getvalue()
+    exit code, stdout, stderr. An exception that escapes the boundary is raised here."""
+    code, out, err, escaped = _run_path(ROOT / "tools" / script, args)
+    if escaped is not None:
+        raise escaped
+    return code, out, err
 
 
 def run_infer(*args: str | Path) -> Outcome:
