@@ -12,7 +12,7 @@ import pytest
 import torch
 import yaml
 
-from conftest import make_processed_vivid
+from diagnostics_helpers import H, K, W, plane_group, tiny_measured_data
 from hardening_helpers import run_tool
 from thermodepth.config import to_dict
 from thermodepth.loss_signal import (
@@ -21,17 +21,13 @@ from thermodepth.loss_signal import (
     direction_cosine,
     gradient_agreement,
     measure_group,
-    median_scaled,
     rotation_about,
 )
-from thermodepth.mapcache import write_cache
+from thermodepth.measured_groups import median_scaled, median_scaled_frames
 from thermodepth.params import load_params
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = load_params(ROOT / "params.yaml")
-H, W, F = 48, 64, 40.0
-K = np.array([[F, 0.0, (W - 1) / 2], [0.0, F, (H - 1) / 2], [0.0, 0.0, 1.0]])
-Z0, SLANT = 4.0, 0.6  # the plane Z = Z0 + SLANT * Y (a floor-like slant: nearer at the bottom)
 
 
 def test_rotation_about_is_rodrigues() -> None:
@@ -72,40 +68,15 @@ def test_blend_and_median_scaling() -> None:
     np.testing.assert_allclose(blend_depth(prior, gt, valid, 0.5), [[2.0, 2.0], [2.0, 4.0]])
     scaled = median_scaled(prior, gt, valid)
     assert np.median(scaled[valid]) == pytest.approx(np.median(gt[valid]))
-
-
-def _texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """A smooth texture on the plane, in [0, 1] (plane coordinates in metres)."""
-    v = np.sin(2.1 * x) + np.cos(2.7 * y + 0.4) + 0.7 * np.sin(1.3 * (x + 1.6 * y))
-    return (v + 2.7) / 5.4
-
-
-def _render(center: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Image and z-depth ``[H, W]`` of the textured plane from a camera at ``center`` (the
-    target's orientation): ray-plane intersection, no warp of ours involved."""
-    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
-    dx, dy = (u - K[0, 2]) / F, (v - K[1, 2]) / F
-    lam = (Z0 + SLANT * center[1] - center[2]) / (1.0 - SLANT * dy)
-    return _texture(center[0] + lam * dx, center[1] + lam * dy), lam
-
-
-def _plane_group(textured: bool) -> tuple[torch.Tensor, np.ndarray, list[np.ndarray]]:
-    """Loss images ``[3, 1, H, W]``, GT depth ``[3, H, W]`` and ``ref_T_tgt`` of a camera moving
-    forward and to the right along the group (reference, target, reference)."""
-    centers = [np.array([-0.06, 0.0, -0.25]), np.zeros(3), np.array([0.06, 0.0, 0.25])]
-    images, depths, poses = [], [], []
-    for c in centers:
-        img, depth = _render(c)
-        images.append(img if textured else np.full_like(img, 0.5))
-        depths.append(depth)
-        T = np.eye(4)
-        T[:3, 3] = -c  # ref_T_tgt: target points into the reference frame (no rotation)
-        poses.append(T)
-    return torch.tensor(np.stack(images), dtype=torch.float32)[:, None], np.stack(depths), poses
+    frames = median_scaled_frames(
+        np.stack([prior, prior]), np.stack([gt, gt]), np.stack([valid, np.zeros_like(valid)])
+    )
+    np.testing.assert_allclose(frames[0], scaled)
+    np.testing.assert_allclose(frames[1], prior)  # no valid GT: left as it is
 
 
 def _measure(textured: bool) -> tuple[dict, dict, float]:
-    images, gt, poses = _plane_group(textured)
+    images, gt, poses = plane_group(textured)
     prior = np.ones((H, W))  # a constant prior: after median scaling, the plane's median depth
     return measure_group(
         images, gt, prior, poses, torch.tensor(K, dtype=torch.float32), PARAMS, (0.01, 100.0), 5.0
@@ -134,18 +105,7 @@ def test_a_textureless_image_carries_no_signal() -> None:
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
     """(processed root, indoor cache, params file) of tiny random sequences, interval 1."""
-    base = tmp_path_factory.mktemp("signal")
-    processed = make_processed_vivid(base, n_frames=8, h=48, w=64)
-    params = dataclasses.replace(
-        PARAMS,
-        mapping=dataclasses.replace(PARAMS.mapping, interval=1, workers=1),
-        train=dataclasses.replace(PARAMS.train, height=40, width=48),
-    )
-    params_file = base / "params.yaml"
-    params_file.write_text(yaml.safe_dump(to_dict(params)))
-    cache = base / "mapped" / "indoor"
-    write_cache(processed, cache, "indoor", params.mapping)
-    return processed, cache, params_file
+    return tiny_measured_data(tmp_path_factory.mktemp("signal"))
 
 
 def test_tool_measures_every_method_on_the_val_split(

@@ -13,43 +13,27 @@ JSON (atomically). Reads ``data/processed`` and the map stage's cache ``data/map
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from thermodepth.data.processed import load_split
 from thermodepth.fileio import write_json
 from thermodepth.loss_signal import measure_loss_signal, signal_table
-from thermodepth.mapcache import open_cache
 from thermodepth.mapping import METHODS
-from thermodepth.metrics import layout_prior
-from thermodepth.params import SCENE_TYPES, load_params
-from thermodepth.stage import StageError, run_stage
+from thermodepth.measured_groups import add_split_arguments, open_split
+from thermodepth.stage import run_stage
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scene", required=True, choices=SCENE_TYPES)
-    parser.add_argument("--split", default="val", choices=("train", "val"))
+    add_split_arguments(parser)
     parser.add_argument(
         "--methods", nargs="+", default=["raw", "tctr", "tctr_lde"], choices=METHODS
     )
-    parser.add_argument("--stride", type=int, default=4, help="every n-th group (default 4)")
     parser.add_argument("--turn", type=float, default=5.0, help="turn of the GT step, degrees")
-    parser.add_argument("--processed", type=Path, default=Path("data/processed"))
-    parser.add_argument("--cache", type=Path, help="default: data/mapped/<scene>")
-    parser.add_argument("--params", type=Path, default=Path("params.yaml"))
-    parser.add_argument("--out", type=Path, help="JSON file for the result")
     args = parser.parse_args()
-    params = load_params(args.params)
-    cache = open_cache(args.cache or Path("data/mapped") / args.scene)
-    cache.check_params(params.mapping, args.scene)
-    train = load_split(args.processed, "train", args.scene)
-    measured = load_split(args.processed, args.split, args.scene)
-    if not measured:
-        raise StageError(f"{args.processed}: no {args.split} sequences of scene {args.scene}")
-    prior = layout_prior(train, params.eval.min_depth, params.eval.max_depth[args.scene])
+    split = open_split(args)
     results = measure_loss_signal(
-        measured, cache, prior, params, args.scene, args.methods, args.stride, args.turn
-    )
+        split.measured, split.cache, split.prior, split.params, args.scene, args.methods,
+        args.stride, args.turn,
+    )  # fmt: skip
     print(signal_table(results, args.scene), end="")
     if args.out:
         write_json(
@@ -57,7 +41,7 @@ def main() -> None:
             {
                 "scene": args.scene,
                 "split": args.split,
-                "sequences": [s.name for s in measured],
+                "sequences": [s.name for s in split.measured],
                 "stride": args.stride,
                 "turn_deg": args.turn,
                 "methods": results,

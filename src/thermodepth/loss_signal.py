@@ -35,15 +35,15 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from thermodepth.data.processed import ProcessedSequence
-from thermodepth.geometry import mat2pose_vec, relative_pose
+from thermodepth.geometry import mat2pose_vec
 from thermodepth.losses import loss_image, pair_losses
 from thermodepth.mapcache import MappingCache
 from thermodepth.mapping import METHODS, GroupMapping
+from thermodepth.measured_groups import measured_groups, median_scaled_frames
 from thermodepth.params import Params
-from thermodepth.training.dataset import Augmentation, GroupDataset, apply_window, draw_window
+from thermodepth.training.dataset import GroupDataset
 
 ALPHAS: tuple[float, ...] = (0.0, 0.5, 1.0)
 MIN_LOG_ERROR = 0.1  # |log(G / D)| below this: the pixel's depth is counted as already right
@@ -124,12 +124,6 @@ def blend_depth(prior: np.ndarray, gt: np.ndarray, valid: np.ndarray, alpha: flo
     return out
 
 
-def median_scaled(prior: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """``prior`` scaled so that its median over ``valid`` equals the GT's (the depth baseline's
-    per-image median scaling)."""
-    return prior * (np.median(gt[valid]) / np.median(prior[valid]))
-
-
 def _reconstruction(
     images: torch.Tensor,
     depths: torch.Tensor,
@@ -183,9 +177,7 @@ def measure_group(
     valid = (gt > lo) & (gt < hi)
     mid = images.shape[0] // 2
     refs = [i for i in range(images.shape[0]) if i != mid]
-    priors = np.stack(
-        [median_scaled(prior, g, v) if v.any() else prior for g, v in zip(gt, valid, strict=True)]
-    )
+    priors = median_scaled_frames(np.broadcast_to(prior, gt.shape), gt, valid)
     img = loss_image(images, params.loss.image_normalization)
     # the GT pose vector of each reference
     pose_vecs = {
@@ -257,58 +249,35 @@ def measure_loss_signal(
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown mapping method {unknown[0]!r} (known: {', '.join(METHODS)})")
-    if stride < 1 or not 0 < turn_deg < 90:
-        raise ValueError(f"need stride >= 1 and 0 < turn_deg < 90, got {stride}, {turn_deg}")
-    for seq in sequences:
-        if not (seq.has_depth() and seq.has_poses):
-            raise ValueError(f"{seq.path}: the loss signal needs GT depth and poses")
-    tp = params.train
+    if not 0 < turn_deg < 90:
+        raise ValueError(f"need 0 < turn_deg < 90, got {turn_deg}")
     valid_range = (params.eval.min_depth, params.eval.max_depth[scene])
-    no_augmentation = Augmentation(tp.height, tp.width, False, 0.0, enabled=False)
     mappers = {
         m: GroupMapping.from_params(dataclasses.replace(params.mapping, method=m), scene)
         for m in methods
     }
+    datasets = {
+        (s.name, m): GroupDataset.from_params([s], cache, params, scene, False, mappers[m])
+        for s in sequences
+        for m in methods
+    }
     signals = {m: MethodSignal() for m in methods}
-    total = sum(len(range(0, len(cache.index(s.name)), stride)) for s in sequences)
-    bar = tqdm(total=total, desc=f"loss signal {scene}", unit="group")
-    for seq in sequences:
-        if prior.shape != seq.shape:
-            raise ValueError(
-                f"{seq.path}: frames {seq.shape} but the layout prior is {prior.shape}"
-            )
-        datasets = {
-            m: GroupDataset.from_params([seq], cache, params, scene, False, mappers[m])
-            for m in methods
-        }
-        window = draw_window(np.random.default_rng(0), no_augmentation, *seq.shape)
-        small_prior = apply_window(prior[None], window, tp.height, tp.width, nearest=True)[0]
-        world_T_cam = torch.from_numpy(seq.poses)  # float64 [N, 3, 4]
-        index = cache.index(seq.name)
-        for g in range(0, len(index), stride):
-            positions = [int(p) for p in index[g]]
-            gt = np.stack([seq.read_depth(p) for p in positions])
-            gt = apply_window(gt, window, tp.height, tp.width, nearest=True)
-            mid = positions[len(positions) // 2]
-            ref_T_tgt = list(
-                relative_pose(world_T_cam[[mid] * len(positions)], world_T_cam[positions]).numpy()
-            )
-            for method, signal in signals.items():
-                sample = datasets[method][(0, g)]
-                images, K = sample["images"], sample["K"]
-                assert isinstance(images, torch.Tensor) and isinstance(K, torch.Tensor)
-                cosine, agreement, ratio = measure_group(
-                    images, gt, small_prior, ref_T_tgt, K, params, valid_range, turn_deg
-                )
-                signal.groups += 1
-                for a, c in cosine.items():
-                    signal.cosine.setdefault(a, []).append(c)
-                for a, v in agreement.items():
-                    if v is not None:
-                        signal.agreement.setdefault(a, []).append(v)
-                signal.ratio.append(ratio)
-            bar.update()
-    bar.close()
+    for group in measured_groups(sequences, cache, prior, params, stride, f"loss signal {scene}"):
+        for method, signal in signals.items():
+            sample = datasets[group.sequence.name, method][(0, group.group)]
+            images, K = sample["images"], sample["K"]
+            assert isinstance(images, torch.Tensor) and isinstance(K, torch.Tensor)
+            cosine, agreement, ratio = measure_group(
+                images, group.gt, group.prior, list(group.ref_T_tgt), K, params, valid_range,
+                turn_deg,
+            )  # fmt: skip
+            signal.groups += 1
+            for a, c in cosine.items():
+                signal.cosine.setdefault(a, []).append(c)
+            for a, v in agreement.items():
+                if v is not None:
+                    signal.agreement.setdefault(a, []).append(v)
+            signal.ratio.append(ratio)
     return {m: s.summary() for m, s in signals.items()}
 
 
