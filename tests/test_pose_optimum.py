@@ -126,6 +126,7 @@ def test_tool_measures_gt_and_model_depth(data: tuple[Path, Path, Path], tmp_pat
     code, stdout, err = run_tool(
         "pose_optimum.py", "--scene", "indoor", "--processed", processed, "--cache", cache,
         "--params", params_file, "--stride", "3", "--checkpoint", checkpoint, "--out", out,
+        "--figure", tmp_path / "optimum.png",
     )  # fmt: skip
     assert code == 0, err
     result = json.loads(out.read_text())
@@ -142,6 +143,7 @@ def test_tool_measures_gt_and_model_depth(data: tuple[Path, Path, Path], tmp_pat
     assert result["depth"]["gt"]["all"]["angle_mean_step"] == pytest.approx(
         result["depth"]["model"]["all"]["angle_mean_step"]
     )
+    assert (tmp_path / "optimum.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| indoor | gt | all | 4 |" in stdout and "| indoor | model | all | 4 |" in stdout
 
 
@@ -159,3 +161,4 @@ def test_tool_refuses_a_checkpoint_of_other_inputs(
     assert code == 1
     assert "other.pt" in err and "train.height=48" in err
     assert not (tmp_path / "x.json").exists()
+    assert list(tmp_path.iterdir()) == [checkpoint]

@@ -35,8 +35,14 @@ medians and means over the pairs (:func:`summarize`).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
@@ -50,6 +56,7 @@ from thermodepth.params import LossParams, Params
 from thermodepth.predict import depth_from_inputs
 from thermodepth.rotation_alignment import estimate_rotation
 from thermodepth.training.dataset import GroupDataset
+from thermodepth.viz import save_figure
 
 ROTATION_SOURCES: tuple[str, ...] = ("gt_rotation", "alignment", "free")
 ANGLES: tuple[str, ...] = ("mean_step", *ROTATION_SOURCES)  # the translation angles measured
@@ -206,6 +213,25 @@ def summarize(rows: Sequence[dict[str, float]]) -> dict[str, Any]:
     return out
 
 
+@dataclass(frozen=True)
+class PoseOptimum:
+    """:func:`measure_pose_optimum`'s result.
+
+    Attributes:
+        pairs: ``{depth: {sequence name: [measure_pair(...) per reference of each group]}}``.
+    """
+
+    pairs: dict[str, dict[str, list[dict[str, float]]]]
+
+    def summary(self) -> dict[str, dict[str, Any]]:
+        """``{depth: {sequence name | "all": summarize(...)}}``."""
+        out: dict[str, dict[str, Any]] = {}
+        for depth, per_seq in self.pairs.items():
+            out[depth] = {name: summarize(rows) for name, rows in per_seq.items()}
+            out[depth]["all"] = summarize([row for rows in per_seq.values() for row in rows])
+        return out
+
+
 def measure_pose_optimum(
     sequences: Sequence[ProcessedSequence],
     cache: MappingCache,
@@ -215,7 +241,7 @@ def measure_pose_optimum(
     scene: str,
     model: torch.nn.Module | None = None,
     stride: int = 4,
-) -> dict[str, dict[str, Any]]:
+) -> PoseOptimum:
     """The measures of the module doc over every ``stride``-th group of ``sequences``.
 
     Args:
@@ -232,8 +258,7 @@ def measure_pose_optimum(
         stride: every ``stride``-th group of each sequence.
 
     Returns:
-        ``{depth: {sequence name | "all": summarize(...)}}`` for ``depth`` in ``gt`` (and
-        ``model``).
+        the per-pair measures and their summaries, for ``depth`` in ``gt`` (and ``model``).
     """
     lo, hi = params.eval.min_depth, params.eval.max_depth[scene]
     sources = ["gt"] + (["model"] if model is not None else [])
@@ -277,15 +302,11 @@ def measure_pose_optimum(
                             params.loss,
                         )
                     )
-    out: dict[str, dict[str, Any]] = {}
-    for d in sources:
-        out[d] = {name: summarize(r) for name, r in rows[d].items()}
-        out[d]["all"] = summarize([row for r in rows[d].values() for row in r])
-    return out
+    return PoseOptimum(rows)
 
 
 def optimum_table(results: dict[str, dict[str, Any]], scene: str) -> str:
-    """Markdown table of :func:`measure_pose_optimum`'s medians."""
+    """Markdown table of the medians of :meth:`PoseOptimum.summary`."""
     head = (
         "| scene | depth | sequence | pairs | translation angle to GT (°): mean step / "
         "GT rotation / alignment / free | rotation error (rad): alignment / free |\n"
@@ -302,3 +323,29 @@ def optimum_table(results: dict[str, dict[str, Any]], scene: str) -> str:
 
 def _fmt(value: float | None, digits: int) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
+
+
+def save_angle_figure(result: PoseOptimum, path: str | Path, title: str) -> Path:
+    """The share of pairs whose translation is within each angle of GT, one curve per
+    :data:`ANGLES` source and one panel per depth (PNG, atomically)."""
+    depths = list(result.pairs)
+    fig, axes = plt.subplots(1, len(depths), figsize=(5.2 * len(depths), 3.8), squeeze=False)
+    for ax, depth in zip(axes[0], depths, strict=True):
+        rows = [row for per_seq in result.pairs[depth].values() for row in per_seq]
+        for source in ANGLES:
+            values = np.sort([r[f"angle_{source}"] for r in rows])
+            values = values[np.isfinite(values)]
+            share = np.arange(1, len(values) + 1) / max(len(values), 1)
+            label = source.replace("_", " ") + (" (default)" if source == "alignment" else "")
+            ax.step(
+                values, share, where="post", label=label, lw=2 if source == "mean_step" else 1.3
+            )
+        ax.set_xscale("log")
+        ax.set_xlabel("angle between the loss-optimal and the GT translation (°)")
+        ax.set_ylabel("share of pairs")
+        ax.set_title(f"depth: {depth} ({len(rows)} pairs)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left")
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.95))
+    return save_figure(fig, path)
