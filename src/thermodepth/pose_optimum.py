@@ -2,9 +2,10 @@
 
 ``python tools/pose_optimum.py --scene indoor [--checkpoint checkpoints/indoor/best_depth.pt]``
 (docs/training.md "The translation", item 7). The 5-frame ATE scores the translation's
-*direction* (the snippet's least-squares scale takes out its length), so a pose network can beat
-the constant-velocity baseline only where the training loss, at its minimum, puts the translation
-closer to the true direction than the mean step is. This module measures where that minimum is.
+*direction* (the snippet's least-squares scale takes out its length). This module measures where
+the training loss's minimum puts the translation, against the mean step (the constant-velocity
+baseline): under a pose prior whose minimum is no closer to GT than the mean step, the loss gives
+the network no reason to learn a better direction than constant velocity's.
 
 For every ``stride``-th group of a split (the map stage's groups: target in the middle, the
 references ``mapping.interval`` frames away), at the training resolution, with the training's
@@ -19,8 +20,8 @@ at the same frame offset (:func:`mean_steps`) with the rotation taken from one o
   would let the loss find);
 * ``alignment``: :func:`~thermodepth.rotation_alignment.estimate_rotation` of the two network
   inputs, fixed; the translation is fitted. This is the rotation ``model.pose_prior:
-  rotation_from_alignment`` (the default) gives the network, so it is the best translation the
-  default can learn;
+  rotation_from_alignment`` (the default) gives the network, so this is the translation the
+  default's network is trained towards;
 * ``free``: all six, started from the alignment's rotation (what ``pose_prior:
   rotation_alignment``, a residual rotation, or ``none`` let the loss reach).
 
@@ -61,7 +62,8 @@ from thermodepth.viz import save_figure
 ROTATION_SOURCES: tuple[str, ...] = ("gt_rotation", "alignment", "free")
 ANGLES: tuple[str, ...] = ("mean_step", *ROTATION_SOURCES)  # the translation angles measured
 ROTATION_ERRORS: tuple[str, ...] = ("alignment", "free")  # the rotation errors measured
-FIT_ITERATIONS = 40  # L-BFGS iterations per fit (converged well before on 64×80 pairs)
+FIT_ITERATIONS = 150  # L-BFGS iterations per fit (its tolerance stops it earlier; measured on
+# indoor val pairs: the free 6-DoF fit moved up to 17° between 40 and 150, not at all to 400)
 
 
 def translation_angle(t: np.ndarray, t_gt: np.ndarray) -> float:
