@@ -94,7 +94,7 @@ def test_a_rotation_that_absorbs_the_lateral_step_misleads_the_translation(ref: 
     """The camera only translates (forward and to the right). The pure-rotation alignment
     explains part of the lateral flow as a turn (measured 0.019 rad, GT 0), and with that
     rotation fixed the loss's best translation is further from GT than the 10° start (measured
-    19.6° / 18.9°); fitting the rotation too undoes part of it (measured 9.0° / 4.3°)."""
+    19.6° / 18.9°); fitting the rotation too undoes part of it (measured 9.0° / 0.9°)."""
     measured = _plane_pair(ref)
     assert measured["rotation_error_alignment"] > 0.01
     assert measured["angle_alignment"] > measured["angle_mean_step"]
