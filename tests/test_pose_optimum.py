@@ -19,6 +19,7 @@ from thermodepth.params import load_params
 from thermodepth.pose_optimum import (
     ANGLES,
     ROTATION_ERRORS,
+    alignment_rotation,
     mean_steps,
     measure_pair,
     rotation_angle,
@@ -65,12 +66,13 @@ def _plane_pair(ref: int) -> dict[str, float]:
     images, gt, poses = plane_group()
     mean = np.eye(4)
     mean[:3, 3] = rotation_about((0.0, 1.0, 0.0), np.radians(10.0)) @ poses[ref][:3, 3]
+    K_t = torch.tensor(K, dtype=torch.float32)
     return measure_pair(
         loss_image(images, PARAMS.loss.image_normalization),
-        images,
+        alignment_rotation(images, ref, K_t),
         torch.tensor(gt, dtype=torch.float32)[:, None],
         ref,
-        torch.tensor(K, dtype=torch.float32),
+        K_t,
         poses[ref],
         mean,
         PARAMS.loss,

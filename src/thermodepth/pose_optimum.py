@@ -156,9 +156,18 @@ def fit_pose(
     return torch.cat([t, r]).detach()
 
 
+def alignment_rotation(inputs: torch.Tensor, ref: int, K: torch.Tensor) -> np.ndarray:
+    """``ref_R_tgt`` ``[3, 3]`` (float64) of :func:`estimate_rotation` of the target (the middle
+    of the ``[L, 1, h, w]`` network inputs) and frame ``ref``, intrinsics ``K [3, 3]``: the
+    rotation ``model.pose_prior: rotation_from_alignment`` gives the network."""
+    mid = inputs.shape[0] // 2
+    rotation = estimate_rotation(inputs[mid : mid + 1], inputs[ref : ref + 1], K[None])[0]
+    return rotation.double().numpy()
+
+
 def measure_pair(
     images: torch.Tensor,
-    inputs: torch.Tensor,
+    r_align: np.ndarray,
     depths: torch.Tensor,
     ref: int,
     K: torch.Tensor,
@@ -170,7 +179,7 @@ def measure_pair(
 
     Args:
         images: ``[L, 1, h, w]`` loss images (through :func:`loss_image`), target in the middle.
-        inputs: ``[L, 1, h, w]`` network inputs (what the alignment sees).
+        r_align: ``[3, 3]`` the alignment's rotation of the pair (:func:`alignment_rotation`).
         depths: ``[L, 1, h, w]`` depth of every frame.
         ref: the reference's position in the group.
         K: ``[3, 3]`` intrinsics at ``h × w``.
@@ -182,10 +191,7 @@ def measure_pair(
         ``{"angle_<source>": degrees}`` for :data:`ANGLES` and ``{"rotation_error_<source>":
         radians}`` for :data:`ROTATION_ERRORS`.
     """
-    mid = images.shape[0] // 2
     t_gt, r_gt = ref_T_tgt[:3, 3], ref_T_tgt[:3, :3]
-    r_align = estimate_rotation(inputs[mid : mid + 1], inputs[ref : ref + 1], K[None])[0]
-    r_align = r_align.double().numpy()
     out = {"angle_mean_step": translation_angle(mean_step[:3, 3], t_gt)}
     for source, rotation in (("gt_rotation", r_gt), ("alignment", r_align), ("free", r_align)):
         start = np.eye(4)
@@ -288,22 +294,23 @@ def measure_pose_optimum(
             with torch.no_grad():
                 predicted = depth_from_inputs(model, inputs)[:, 0].double().numpy()
             depth["model"] = median_scaled_frames(predicted, gt, valid)
+        # the alignment does not depend on the depth: once per reference
+        rotations = {r: alignment_rotation(inputs, r, K) for r, o in enumerate(offsets) if o != 0}
         for d in sources:
             depths = torch.tensor(depth[d], dtype=torch.float32)[:, None]
-            for ref, offset in enumerate(offsets):
-                if offset != 0:
-                    rows[d][group.sequence.name].append(
-                        measure_pair(
-                            images,
-                            inputs,
-                            depths,
-                            ref,
-                            K,
-                            group.ref_T_tgt[ref],
-                            steps[offset],
-                            params.loss,
-                        )
+            for ref, r_align in rotations.items():
+                rows[d][group.sequence.name].append(
+                    measure_pair(
+                        images,
+                        r_align,
+                        depths,
+                        ref,
+                        K,
+                        group.ref_T_tgt[ref],
+                        steps[offsets[ref]],
+                        params.loss,
                     )
+                )
     return PoseOptimum(rows)
 
 
