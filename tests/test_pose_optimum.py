@@ -15,6 +15,7 @@ from hardening_helpers import run_tool, save_test_checkpoint
 from thermodepth.geometry import euler2mat
 from thermodepth.loss_signal import rotation_about
 from thermodepth.losses import loss_image
+from thermodepth.metrics import mean_rigid_motion
 from thermodepth.params import load_params
 from thermodepth.pose_optimum import (
     ANGLES,
@@ -26,6 +27,7 @@ from thermodepth.pose_optimum import (
     summarize,
     translation_angle,
 )
+from thermodepth.predict import pose_baseline_steps
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = load_params(ROOT / "params.yaml")
@@ -59,6 +61,34 @@ def test_mean_steps_of_a_constant_velocity_trajectory() -> None:
         mean_steps([poses], (0,))
     with pytest.raises(ValueError, match="no training pair at offset 20"):
         mean_steps([poses], (20,))
+
+
+def test_mean_steps_pool_every_pair_and_match_the_constant_velocity_baseline() -> None:
+    """On a wandering trajectory: offset 1 is exactly the eval stages' constant-velocity step,
+    and offset ±k the chordal/arithmetic mean of every ``(i, i ± k)`` pair, recomputed by a
+    plain loop over ``inv(world_ref) @ world_tgt``."""
+    rng = np.random.default_rng(3)
+    seqs = []
+    for n in (13, 9, 4):
+        world = [np.eye(4)]
+        for _ in range(n - 1):
+            step = np.eye(4)
+            angles = torch.tensor([rng.normal(0, 0.05, 3)], dtype=torch.float64)
+            step[:3, :3] = euler2mat(angles)[0].numpy()
+            step[:3, 3] = rng.normal([0.0, 0.0, 0.3], 0.1)
+            world.append(world[-1] @ step)
+        seqs.append(np.stack(world)[:, :3, :])
+    means = mean_steps(seqs, (1, 4, -4))
+    np.testing.assert_array_equal(means[1], pose_baseline_steps(seqs)["constant_velocity"])
+    for offset in (4, -4):
+        pairs = []
+        for poses in seqs:
+            hom = np.concatenate([poses, np.tile([[[0, 0, 0, 1.0]]], (len(poses), 1, 1))], 1)
+            for tgt in range(len(poses)):
+                if 0 <= tgt + offset < len(poses):
+                    pairs.append(np.linalg.inv(hom[tgt + offset]) @ hom[tgt])
+        assert len(pairs) == 9 + 5  # the 4-frame sequence has no pair at gap 4
+        np.testing.assert_allclose(means[offset], mean_rigid_motion(np.stack(pairs)), atol=1e-9)
 
 
 def _plane_pair(ref: int) -> dict[str, float]:

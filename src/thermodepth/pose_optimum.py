@@ -48,13 +48,13 @@ import numpy as np
 import torch
 
 from thermodepth.data.processed import ProcessedSequence
-from thermodepth.geometry import mat2pose_vec, pose_vec2mat, relative_pose
+from thermodepth.geometry import mat2pose_vec, pose_vec2mat
 from thermodepth.losses import loss_image, pair_losses
 from thermodepth.mapcache import MappingCache
 from thermodepth.measured_groups import measured_groups, median_scaled_frames
 from thermodepth.metrics import mean_rigid_motion
 from thermodepth.params import LossParams, Params
-from thermodepth.predict import depth_from_inputs
+from thermodepth.predict import depth_from_inputs, gt_relative_poses
 from thermodepth.rotation_alignment import estimate_rotation
 from thermodepth.training.dataset import GroupDataset
 from thermodepth.viz import save_figure
@@ -82,27 +82,34 @@ def rotation_angle(r_a: np.ndarray, r_b: np.ndarray) -> float:
 def mean_steps(train_poses: Sequence[np.ndarray], offsets: Sequence[int]) -> dict[int, np.ndarray]:
     """The mean GT ``ref_T_tgt`` ``[4, 4]`` of the training split at each frame offset.
 
+    The constant-velocity baseline at that gap: at offset 1 this is exactly
+    :func:`~thermodepth.predict.pose_baseline_steps`' ``constant_velocity`` (the same pairs,
+    through the same :func:`~thermodepth.predict.gt_relative_poses`; tests check it).
+
     Args:
         train_poses: ``[N_k, 3, 4]`` camera-to-world poses of each training sequence.
         offsets: ``ref − tgt`` in frames (e.g. ``±mapping.interval``), non-zero.
 
     Returns:
         ``{offset: mean}`` by :func:`~thermodepth.metrics.mean_rigid_motion`, pooled over every
-        pair of every sequence long enough (the constant-velocity baseline at that gap).
+        pair of every sequence long enough.
     """
     out = {}
     for offset in offsets:
         if offset == 0:
             raise ValueError("mean_steps: offset 0 is no step")
-        steps = []
-        for poses in train_poses:
-            world = torch.from_numpy(np.asarray(poses, dtype=np.float64))
-            tgt = np.arange(max(0, -offset), len(world) - max(0, offset))
-            if len(tgt):
-                steps.append(relative_pose(world[tgt], world[tgt + offset]).numpy())
+        gap = abs(offset)
+        # every pair (i, i + gap) is a consecutive pair of one of the gap phases' subsequences
+        steps = [
+            gt_relative_poses(poses[phase::gap])
+            for poses in train_poses
+            for phase in range(gap)
+            if len(poses[phase::gap]) >= 2
+        ]
         if not steps:
             raise ValueError(f"mean_steps: no training pair at offset {offset}")
-        out[offset] = mean_rigid_motion(np.concatenate(steps))
+        forward = np.concatenate(steps)  # (i + gap)_T_i
+        out[offset] = mean_rigid_motion(forward if offset > 0 else np.linalg.inv(forward))
     return out
 
 
