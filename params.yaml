@@ -81,6 +81,10 @@ model:                      # depth and pose networks (docs/upstream.md: pose ne
   pose_input_scale: 1       # pose network input at this multiple of train.height x width (1, 2 or 4; > 1 needs pose_net
                             #   separate_encoder; the official code: 1, one resolution for both networks; session 8: 2 gave no gain
                             #   at 64x80, docs/training.md "Translation")
+  alignment_levels: 3       # pyramid levels of that rotation alignment (any pose_prior but none): an integer >= 1 | auto = as deep as the
+                            #   frame allows (coarsest level 8-15 px a side: 4 at 64x80, 6 at 256x320). At 64x80 a wash (indoor val, training
+                            #   gap: median error 0.0068 rad either way); at 256x320 3 levels leave failures (90th percentile 0.115 rad vs 0.029
+                            #   with auto): use auto above 64x80 (profiles/paper.yaml does; docs/training.md "Rotation by image alignment")
   encoder_bn_updates: upstream  # once = each frame updates the shared encoder's batch-norm running stats once per step (3x) |
                             #   upstream = 11x per step in upstream's order (3 depth + 8 pose passes; replayed without gradient).
                             #   Training outputs and gradients are identical; only eval-mode networks differ. No effect with separate_encoder

@@ -32,3 +32,7 @@ mapping:
 extract:
   height: 256
   width: 320
+model:
+  alignment_levels: auto # not the paper's: the default pose_prior's rotation alignment, as deep as a 256x320
+                         # frame allows (6 levels; 3, tuned at 64x80, leave a tail of failed alignments here:
+                         # indoor val 90th percentile 0.115 -> 0.029 rad, docs/training.md)

@@ -51,6 +51,7 @@ def model_params(
         pose_prior="none",
         encoder_bn_updates=encoder_bn_updates,  # type: ignore[arg-type]
         pose_input_scale=1,
+        alignment_levels=3,
     )
 
 

@@ -88,6 +88,9 @@ def test_missing_key_is_an_error(tmp_path: Path, raw_params: dict) -> None:
         ("train", "flip", "yes", "expected a boolean"),
         ("train", "lr", "fast", "expected a number"),
         ("model", "encoder", "vgg16", "must be one of"),
+        ("model", "alignment_levels", "deep", "expected an integer or 'auto', got 'deep'"),
+        ("model", "alignment_levels", 2.5, "expected an integer or 'auto', got 2.5"),
+        ("model", "pretrained_weights", 3, "expected a string or null, got 3"),
     ],
 )
 def test_wrong_type_is_an_error(
@@ -174,6 +177,14 @@ def test_per_scene_tables_need_exactly_the_scene_types(
 ) -> None:
     raw_params[section][key] = table
     with pytest.raises(ParamsError, match=rf"{section}: {key}.*{message}|{section}: {message}"):
+        load_params(_write(tmp_path, raw_params))
+
+
+def test_alignment_levels_take_a_count_or_auto(tmp_path: Path, raw_params: dict) -> None:
+    raw_params["model"]["alignment_levels"] = "auto"
+    assert load_params(_write(tmp_path, raw_params)).model.alignment_levels == "auto"
+    raw_params["model"]["alignment_levels"] = 0
+    with pytest.raises(ParamsError, match=r"alignment_levels must be an integer >= 1 or auto"):
         load_params(_write(tmp_path, raw_params))
 
 

@@ -16,22 +16,25 @@ from thermodepth.models import DepthPoseNet
 from thermodepth.rotation_alignment import (
     estimate_rotation,
     phase_correlation_shift,
+    pyramid_levels,
     standardize,
 )
 
 H, W = 64, 80
 
 
-def _K(batch: int, focal: float = 105.0) -> torch.Tensor:
-    K = torch.tensor([[focal, 0.0, (W - 1) / 2], [0.0, focal, (H - 1) / 2], [0.0, 0.0, 1.0]])
+def _K(batch: int, focal: float = 105.0, size: tuple[int, int] = (H, W)) -> torch.Tensor:
+    h, w = size
+    K = torch.tensor([[focal, 0.0, (w - 1) / 2], [0.0, focal, (h - 1) / 2], [0.0, 0.0, 1.0]])
     return K.expand(batch, 3, 3).clone()
 
 
-def _texture(batch: int, seed: int = 0) -> torch.Tensor:
-    """``[B, 1, H, W]`` smooth random texture (blobs of a few pixels, like mapped thermal)."""
+def _texture(batch: int, seed: int = 0, size: tuple[int, int] = (H, W)) -> torch.Tensor:
+    """``[B, 1, h, w]`` smooth random texture (blobs of a few pixels, like mapped thermal)."""
+    h, w = size
     g = torch.Generator().manual_seed(seed)
-    coarse = torch.randn(batch, 1, H // 4, W // 4, generator=g)
-    fine = F.interpolate(coarse, size=(H, W), mode="bilinear", align_corners=False)
+    coarse = torch.randn(batch, 1, h // 4, w // 4, generator=g)
+    fine = F.interpolate(coarse, size=(h, w), mode="bilinear", align_corners=False)
     return F.avg_pool2d(fine, 3, 1, 1)
 
 
@@ -61,6 +64,39 @@ def test_recovers_a_known_rotation_including_large_yaw() -> None:
     tgt = _rotated_view(ref, angles, K)
     est = mat2euler(estimate_rotation(tgt, ref, K))
     assert (est - angles).abs().max() < 1e-3, est - angles
+
+
+def test_pyramid_levels_count_and_bad_values() -> None:
+    # auto: halve while a side stays >= 8 px (64 -> 32 -> 16 -> 8; 256 -> ... -> 8)
+    assert pyramid_levels("auto", 64, 80) == 4
+    assert pyramid_levels("auto", 128, 160) == 5
+    assert pyramid_levels("auto", 256, 320) == 6
+    assert pyramid_levels("auto", 15, 20) == 1
+    assert pyramid_levels(3, 64, 80) == 3
+    assert pyramid_levels(3, 16, 20) == 2  # never a level below 8 px
+    assert pyramid_levels(9, 256, 320) == 6
+    for bad in (0, -1, True, 2.0, "deep"):
+        with pytest.raises(ValueError, match="alignment levels"):
+            pyramid_levels(bad, 64, 80)  # type: ignore[arg-type]
+
+
+def test_auto_levels_recover_a_roll_at_the_paper_size_that_three_levels_miss() -> None:
+    """A roll is no image shift, so the phase-correlation start does not help: at 256×320 a
+    0.12–0.3 rad roll moves the corners by 25–60 px, 6–15 px at the coarsest of 3 levels (outside
+    Lucas-Kanade's basin), and the estimate stays near no roll. ``auto`` (6 levels, coarsest
+    8×10) recovers it, as 3 levels do at 64×80 (the size they were chosen for)."""
+    angles = torch.tensor([[0.0, 0.0, 0.12], [0.03, 0.0, 0.15], [0.0, 0.05, 0.2], [0.0, 0.0, 0.3]])
+    for size, focal in (((256, 320), 420.0), ((64, 80), 105.0)):
+        ref = _texture(len(angles), size=size)
+        K = _K(len(angles), focal, size)
+        tgt = _rotated_view(ref, angles, K)
+        auto = mat2euler(estimate_rotation(tgt, ref, K, levels="auto"))
+        assert (auto - angles).abs().max() < 1e-3, (size, auto - angles)
+        three = mat2euler(estimate_rotation(tgt, ref, K, levels=3))
+        if size == (64, 80):
+            assert (three - angles).abs().max() < 1e-3, three - angles
+        else:
+            assert ((three - angles).abs().amax(dim=1) > 0.05).all(), three - angles
 
 
 def test_estimate_ignores_gain_and_offset_of_either_frame() -> None:
@@ -238,3 +274,24 @@ def test_rotation_from_alignment_takes_the_rotation_from_the_estimate_alone() ->
         own = plain.pose(tgt, ref)
     torch.testing.assert_close(T[:, :3, :3], estimate_rotation(tgt, ref, K), atol=1e-6, rtol=0)
     torch.testing.assert_close(T[:, :3, 3], own[:, :3], atol=1e-7, rtol=0)
+
+
+def test_the_pose_prior_aligns_with_the_models_pyramid_levels() -> None:
+    """``model.alignment_levels`` reaches the alignment: a 0.3 rad roll at 64×80 is missed with
+    one level and recovered with three."""
+    ref = _texture(1, seed=5)
+    K = _K(1)
+    angles = torch.tensor([[0.0, 0.0, 0.3]])
+    tgt = _rotated_view(ref, angles, K)
+    errors = {}
+    for levels in (1, 3):
+        params = dataclasses.replace(
+            model_params(), pose_prior="rotation_from_alignment", alignment_levels=levels
+        )
+        with torch.no_grad():
+            R = pose_vec2mat(DepthPoseNet(params).eval().pose(tgt, ref, K=K))[:, :3, :3]
+        torch.testing.assert_close(
+            R, estimate_rotation(tgt, ref, K, levels=levels), atol=1e-6, rtol=0
+        )
+        errors[levels] = float((mat2euler(R) - angles).abs().max())
+    assert errors[1] > 0.1 and errors[3] < 1e-3, errors

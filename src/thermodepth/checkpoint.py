@@ -52,6 +52,7 @@ KEYS_ADDED: dict[tuple[str, str], Any] = {
     ("model", "encoder_bn_updates"): "once",
     ("model", "pose_prior"): "none",
     ("model", "pose_input_scale"): 1,
+    ("model", "alignment_levels"): 3,
     ("loss", "image_normalization"): "unit",
     ("loss", "out_of_view"): "blend",
     ("loss", "smoothness"): "target_disparity",

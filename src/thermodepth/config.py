@@ -154,6 +154,23 @@ def load_yaml_file(path: str | Path, what: str = "YAML file") -> Any:
     return load_yaml_text(text, str(path))
 
 
+_PLAIN_TYPES = {int: "an integer", float: "a number", str: "a string", bool: "a boolean"}
+
+
+def _described(tp: Any) -> str:
+    """A type as the error messages say it: ``int | Literal["auto"] | None`` → ``an integer or
+    'auto' or null``."""
+    if tp is type(None):
+        return "null"
+    if tp in _PLAIN_TYPES:
+        return _PLAIN_TYPES[tp]
+    if get_origin(tp) is Literal:
+        return " or ".join(repr(a) for a in get_args(tp))
+    if get_origin(tp) in (typing.Union, types.UnionType):
+        return " or ".join(_described(a) for a in get_args(tp))
+    return str(tp)
+
+
 def _convert(tp: Any, value: Any, source: str, key: str) -> Any:
     origin = get_origin(tp)
     args = get_args(tp)
@@ -168,7 +185,7 @@ def _convert(tp: Any, value: Any, source: str, key: str) -> Any:
                 return _convert(arg, value, source, key)
             except ParamsError:
                 continue
-        _fail(source, key, f"expected {tp}, got {short_repr(value)}")
+        _fail(source, key, f"expected {_described(tp)}, got {short_repr(value)}")
     if origin is Literal:
         if value not in args:
             _fail(source, key, f"must be one of {list(args)}, got {short_repr(value)}")

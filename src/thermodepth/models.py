@@ -39,7 +39,8 @@ Example:
     >>> p = ModelParams("resnet18", pretrained_weights=None, input_units="counts14",
     ...                 input_normalization="fixed", input_mean=0.45, input_std=0.225,
     ...                 pose_net="concat_squeeze", pose_scale=0.01, pose_inputs="both_orders",
-    ...                 pose_prior="none", encoder_bn_updates="once", pose_input_scale=1)
+    ...                 pose_prior="none", encoder_bn_updates="once", pose_input_scale=1,
+    ...                 alignment_levels=3)
     >>> net = DepthPoseNet(p).eval()
     >>> img = torch.zeros(2, 1, 64, 80)
     >>> feats = net.encode(img)
@@ -428,6 +429,7 @@ class DepthPoseNet(nn.Module):
         self.pose_inputs = params.pose_inputs
         self.pose_input_scale = params.pose_input_scale
         self.pose_prior = params.pose_prior
+        self.alignment_levels = params.alignment_levels
         self.encoder_bn_updates = params.encoder_bn_updates
         self.encoder = ResNetEncoder(params.encoder)
         self.depth_decoder = DepthDecoder(self.encoder.num_ch_enc)
@@ -504,7 +506,9 @@ class DepthPoseNet(nn.Module):
         if K is None:
             raise ValueError(f"pose: model.pose_prior {self.pose_prior} needs the intrinsics K")
         check_shape("K", K, (tgt_img.shape[0], 3, 3))
-        rot = estimate_rotation(tgt_img.detach(), ref_img.detach(), K.detach())
+        rot = estimate_rotation(
+            tgt_img.detach(), ref_img.detach(), K.detach(), levels=self.alignment_levels
+        )
         prior = torch.zeros(rot.shape[0], 4, 4, dtype=tgt_img.dtype, device=tgt_img.device)
         prior[:, :3, :3] = rot.to(tgt_img.dtype)
         prior[:, 3, 3] = 1.0

@@ -202,9 +202,17 @@ class ModelParams:
     # The pose network's input resolution, in multiples of train.height × width (1: the depth
     # network's; >1 needs pose_net separate_encoder: the frames are read at the finer size).
     pose_input_scale: int
+    # Pyramid levels of the rotation alignment (any pose_prior but none; rotation_alignment's
+    # ALIGN_LEVELS doc): a count, or auto (as deep as the frame allows; measured better at 256×320).
+    alignment_levels: int | Literal["auto"]
 
     def __post_init__(self) -> None:
         _positive(input_std=self.input_std, pose_scale=self.pose_scale)
+        if self.alignment_levels != "auto" and self.alignment_levels < 1:
+            raise ValueError(
+                "model.alignment_levels must be an integer >= 1 or auto, "
+                f"got {self.alignment_levels}"
+            )
         if self.pose_input_scale not in (1, 2, 4):
             raise ValueError(
                 f"model.pose_input_scale must be 1, 2 or 4, got {self.pose_input_scale}"

@@ -55,7 +55,7 @@ from thermodepth.measured_groups import measured_groups, median_scaled_frames
 from thermodepth.metrics import mean_rigid_motion
 from thermodepth.params import LossParams, Params
 from thermodepth.predict import depth_from_inputs, gt_relative_poses
-from thermodepth.rotation_alignment import estimate_rotation
+from thermodepth.rotation_alignment import ALIGN_LEVELS, AlignmentLevels, estimate_rotation
 from thermodepth.training.dataset import GroupDataset
 from thermodepth.viz import save_figure
 
@@ -163,12 +163,16 @@ def fit_pose(
     return torch.cat([t, r]).detach()
 
 
-def alignment_rotation(inputs: torch.Tensor, ref: int, K: torch.Tensor) -> np.ndarray:
+def alignment_rotation(
+    inputs: torch.Tensor, ref: int, K: torch.Tensor, levels: AlignmentLevels = ALIGN_LEVELS
+) -> np.ndarray:
     """``ref_R_tgt`` ``[3, 3]`` (float64) of :func:`estimate_rotation` of the target (the middle
-    of the ``[L, 1, h, w]`` network inputs) and frame ``ref``, intrinsics ``K [3, 3]``: the
-    rotation ``model.pose_prior: rotation_from_alignment`` gives the network."""
+    of the ``[L, 1, h, w]`` network inputs) and frame ``ref``, intrinsics ``K [3, 3]``, pyramid
+    ``levels`` (``model.alignment_levels``): the rotation ``model.pose_prior:
+    rotation_from_alignment`` gives the network."""
     mid = inputs.shape[0] // 2
-    rotation = estimate_rotation(inputs[mid : mid + 1], inputs[ref : ref + 1], K[None])[0]
+    pair = inputs[mid : mid + 1], inputs[ref : ref + 1]
+    rotation = estimate_rotation(*pair, K[None], levels=levels)[0]
     return rotation.double().numpy()
 
 
@@ -302,7 +306,10 @@ def measure_pose_optimum(
                 predicted = depth_from_inputs(model, inputs)[:, 0].double().numpy()
             depth["model"] = median_scaled_frames(predicted, gt, valid)
         # the alignment does not depend on the depth: once per reference
-        rotations = {r: alignment_rotation(inputs, r, K) for r, o in enumerate(offsets) if o != 0}
+        levels = params.model.alignment_levels
+        rotations = {
+            r: alignment_rotation(inputs, r, K, levels) for r, o in enumerate(offsets) if o != 0
+        }
         for d in sources:
             depths = torch.tensor(depth[d], dtype=torch.float32)[:, None]
             for ref, r_align in rotations.items():

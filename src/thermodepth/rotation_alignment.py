@@ -34,6 +34,8 @@ Example:
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -42,9 +44,15 @@ from thermodepth.camera import pixel_grid, pixels_to_grid
 from thermodepth.shapes import check_shape
 
 # Pyramid levels (each halves the resolution) and Gauss-Newton steps per level. Three levels
-# bring a 10 px shift at 64×80 to 2.5 px at the coarsest, inside Lucas-Kanade's basin.
+# bring a 10 px shift at 64×80 to 2.5 px at the coarsest, inside Lucas-Kanade's basin. At a
+# larger frame the same motion is more pixels: ``"auto"`` halves as long as MIN_LEVEL_SIZE
+# allows (coarsest level 8-15 px a side; 4 levels at 64×80, 6 at 256×320). Measured on indoor
+# val at the training gap (docs/training.md "Rotation by image alignment at larger frames"):
+# at 256×320, 3 levels leave a tail of failures (90th percentile error 0.115 rad) that "auto"
+# removes (0.029 rad, as at 64×80); at 64×80 the two are a wash (median equal).
 ALIGN_LEVELS = 3
 ALIGN_STEPS = 6
+AlignmentLevels = int | Literal["auto"]
 # Huber threshold in units of the residuals' robust spread (1.4826 · MAD); 1.345: 95 % Gaussian
 # efficiency.
 HUBER_K = 1.345
@@ -187,11 +195,25 @@ def _gauss_newton_step(level: tuple[Tensor, Tensor, Tensor, Tensor], R: Tensor) 
 
 
 @torch.no_grad()
+def pyramid_levels(levels: AlignmentLevels, height: int, width: int) -> int:
+    """The number of levels :func:`estimate_rotation` builds for a ``height × width`` frame.
+
+    ``levels`` as given (``>= 1``), but never a level with a side below ``MIN_LEVEL_SIZE``;
+    ``"auto"``: every level allowed by that rule.
+    """
+    if levels != "auto" and (isinstance(levels, bool) or not isinstance(levels, int) or levels < 1):
+        raise ValueError(f"alignment levels: expected an integer >= 1 or 'auto', got {levels!r}")
+    count, side = 1, min(height, width)
+    while side >= 2 * MIN_LEVEL_SIZE and (levels == "auto" or count < levels):
+        count, side = count + 1, side // 2
+    return count
+
+
 def estimate_rotation(
     tgt: Tensor,
     ref: Tensor,
     K: Tensor,
-    levels: int = ALIGN_LEVELS,
+    levels: AlignmentLevels = ALIGN_LEVELS,
     steps: int = ALIGN_STEPS,
 ) -> Tensor:
     """``ref_R_tgt`` ``[B, 3, 3]`` that best explains ``tgt`` as a rotated view of ``ref``.
@@ -200,7 +222,9 @@ def estimate_rotation(
         tgt, ref: ``[B, 1, H, W]`` frames (any affine intensity scale: each is standardized
             per frame by :func:`standardize`).
         K: ``[B, 3, 3]`` intrinsics at ``H × W``.
-        levels: pyramid levels (coarsest first), each a 2× area downsampling.
+        levels: pyramid levels, each a 2× area downsampling (``model.alignment_levels``);
+            ``"auto"``: as many as keep the coarsest level at least MIN_LEVEL_SIZE a side.
+            Either way a level is not made below that size.
         steps: Gauss-Newton steps per level.
 
     Returns:
@@ -214,7 +238,7 @@ def estimate_rotation(
     work = torch.float64
     t0, r0, K0 = standardize(tgt.to(work)), standardize(ref.to(work)), K.to(work)
     pyramid = [(t0, r0, K0)]
-    for _ in range(levels - 1):
+    for _ in range(pyramid_levels(levels, *tgt.shape[-2:]) - 1):
         t, r, k = pyramid[-1]
         if min(t.shape[-2:]) < 2 * MIN_LEVEL_SIZE:
             break

@@ -83,7 +83,10 @@ def alignment_relative_poses(
     for chunk in consecutive_input_chunks(raws, params, batch_size):
         imgs = torch.from_numpy(chunk)
         pairs_K = K_model.expand(len(imgs) - 1, 3, 3)
-        rotations.append(estimate_rotation(imgs[:-1], imgs[1:], pairs_K).double().numpy())
+        rotation = estimate_rotation(
+            imgs[:-1], imgs[1:], pairs_K, levels=params.model.alignment_levels
+        )
+        rotations.append(rotation.double().numpy())
     out = np.tile(np.eye(4), (len(raws) - 1, 1, 1))
     out[:, :3, :3] = np.concatenate(rotations)
     out[:, :3, 3] = translation
