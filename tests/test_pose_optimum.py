@@ -73,7 +73,7 @@ def test_mean_steps_pool_every_pair_and_match_the_constant_velocity_baseline() -
         world = [np.eye(4)]
         for _ in range(n - 1):
             step = np.eye(4)
-            angles = torch.tensor([rng.normal(0, 0.05, 3)], dtype=torch.float64)
+            angles = torch.from_numpy(rng.normal(0, 0.05, (1, 3)))
             step[:3, :3] = euler2mat(angles)[0].numpy()
             step[:3, 3] = rng.normal([0.0, 0.0, 0.3], 0.1)
             world.append(world[-1] @ step)
