@@ -186,6 +186,10 @@ def test_alignment_levels_take_a_count_or_auto(tmp_path: Path, raw_params: dict)
     raw_params["model"]["alignment_levels"] = 0
     with pytest.raises(ParamsError, match=r"alignment_levels must be an integer >= 1 or auto"):
         load_params(_write(tmp_path, raw_params))
+    model = load_params(ROOT / "params.yaml").model
+    for bad in ("deep", True, 2.5):  # built in Python, past the loader's type check
+        with pytest.raises(ValueError, match=r"alignment_levels must be an integer >= 1 or auto"):
+            dataclasses.replace(model, alignment_levels=bad)
 
 
 def test_train_threads_must_be_positive(tmp_path: Path, raw_params: dict) -> None:

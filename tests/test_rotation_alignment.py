@@ -17,6 +17,7 @@ from thermodepth.rotation_alignment import (
     estimate_rotation,
     phase_correlation_shift,
     pyramid_levels,
+    shallow_pyramid_note,
     standardize,
 )
 
@@ -78,6 +79,15 @@ def test_pyramid_levels_count_and_bad_values() -> None:
     for bad in (0, -1, True, 2.0, "deep"):
         with pytest.raises(ValueError, match="alignment levels"):
             pyramid_levels(bad, 64, 80)  # type: ignore[arg-type]
+
+
+def test_a_shallow_pyramid_for_the_frame_size_is_pointed_out() -> None:
+    assert shallow_pyramid_note(3, 64, 80) is None  # the measured default: coarsest 16×20
+    assert shallow_pyramid_note(5, 256, 320) is None  # coarsest 16×20 again
+    assert shallow_pyramid_note("auto", 256, 320) is None
+    note = shallow_pyramid_note(3, 256, 320)
+    assert note is not None and "64 px side for 256×320" in note and "'auto'" in note
+    assert "32 px side" in str(shallow_pyramid_note(3, 128, 160))
 
 
 def test_auto_levels_recover_a_roll_at_the_paper_size_that_three_levels_miss() -> None:

@@ -208,7 +208,10 @@ class ModelParams:
 
     def __post_init__(self) -> None:
         _positive(input_std=self.input_std, pose_scale=self.pose_scale)
-        if self.alignment_levels != "auto" and self.alignment_levels < 1:
+        levels = self.alignment_levels
+        if levels != "auto" and (
+            isinstance(levels, bool) or not isinstance(levels, int) or levels < 1
+        ):
             raise ValueError(
                 "model.alignment_levels must be an integer >= 1 or auto, "
                 f"got {self.alignment_levels}"

@@ -209,6 +209,26 @@ def pyramid_levels(levels: AlignmentLevels, height: int, width: int) -> int:
     return count
 
 
+def shallow_pyramid_note(levels: AlignmentLevels, height: int, width: int) -> str | None:
+    """A line for the user when ``levels`` stops the pyramid coarser than 16 px a side (the
+    coarsest level of the 3 levels at 64×80 the default was measured at), else ``None``.
+
+    At 256×320 three levels (coarsest 64×80) failed on about one indoor pair in ten, ``auto``
+    did not (docs/training.md "Rotation by image alignment at larger frames").
+    """
+    count = pyramid_levels(levels, height, width)
+    side = min(height, width)
+    for _ in range(count - 1):
+        side //= 2
+    if levels == "auto" or side <= 2 * MIN_LEVEL_SIZE:
+        return None
+    return (
+        f"model.alignment_levels {levels} stops the rotation alignment's pyramid at a "
+        f"{side} px side for {height}×{width} frames; at frames above 64×80 'auto' is measured "
+        'better (docs/training.md "Rotation by image alignment at larger frames")'
+    )
+
+
 def estimate_rotation(
     tgt: Tensor,
     ref: Tensor,

@@ -39,6 +39,7 @@ from thermodepth.mapcache import MANIFEST, MappingCache, open_cache
 from thermodepth.models import DepthPoseNet, PoseFrames
 from thermodepth.params import Params
 from thermodepth.predict import resolve_device
+from thermodepth.rotation_alignment import shallow_pyramid_note
 from thermodepth.stage import StageError
 from thermodepth.training import distributed
 from thermodepth.training.dataset import (
@@ -500,6 +501,10 @@ def _train(
         f"{baselines['static_re']:.4f}, constant velocity "
         f"{baselines['constant_velocity_ate']:.4f}/{baselines['constant_velocity_re']:.4f}"
     )
+    if params.model.pose_prior != "none":
+        note = shallow_pyramid_note(params.model.alignment_levels, tp.height, tp.width)
+        if note is not None:
+            print(f"train {scene}: note: {note}")
 
     tags = {
         "scene": scene,
