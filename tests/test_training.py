@@ -265,6 +265,29 @@ def test_pose_network_at_twice_the_resolution_trains_and_evaluates(
     assert stored.model.pose_input_scale == 2 and net.pose_input_scale == 2
 
 
+def test_a_shallow_alignment_pyramid_is_pointed_out_and_stored(
+    tmp_path: Path,
+    data: tuple[Path, Path],
+    tiny_params: Params,
+    no_tracking: None,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """One alignment level at 48×64 leaves the coarsest level at 48 px a side: training says so
+    in one line, and the checkpoint's model aligns with that level count."""
+    model = dataclasses.replace(
+        tiny_params.model, pose_prior="rotation_from_alignment", alignment_levels=1
+    )
+    params = dataclasses.replace(
+        tiny_params, model=model, train=dataclasses.replace(tiny_params.train, epochs=1)
+    )
+    paths = _paths(data, tmp_path)
+    train(paths, SCENE, params, project_root=tmp_path, progress=False)
+    printed = capsys.readouterr().out
+    assert "note: model.alignment_levels 1 stops" in printed and "48 px side for 48×64" in printed
+    net, stored = load_model(paths.checkpoint_dir / "last.pt", torch.device("cpu"))
+    assert stored.model.alignment_levels == 1 and net.alignment_levels == 1
+
+
 def test_augmentation_is_deterministic_per_key(
     data: tuple[Path, Path], tiny_params: Params
 ) -> None:
