@@ -109,6 +109,12 @@ def test_auto_levels_recover_a_roll_at_the_paper_size_that_three_levels_miss() -
             assert ((three - angles).abs().amax(dim=1) > 0.05).all(), three - angles
 
 
+def test_the_estimate_records_no_gradient() -> None:
+    ref = _texture(1).requires_grad_()
+    tgt = _rotated_view(ref.detach(), torch.tensor([[0.0, 0.05, 0.0]]), _K(1)).requires_grad_()
+    assert not estimate_rotation(tgt, ref, _K(1)).requires_grad
+
+
 def test_estimate_ignores_gain_and_offset_of_either_frame() -> None:
     angles = torch.tensor([[0.01, -0.06, 0.005], [0.0, 0.04, 0.0]])
     ref = _texture(2, seed=1)

@@ -194,7 +194,6 @@ def _gauss_newton_step(level: tuple[Tensor, Tensor, Tensor, Tensor], R: Tensor) 
     return _exp_so3(delta) @ R
 
 
-@torch.no_grad()
 def pyramid_levels(levels: AlignmentLevels, height: int, width: int) -> int:
     """The number of levels :func:`estimate_rotation` builds for a ``height × width`` frame.
 
@@ -216,11 +215,9 @@ def shallow_pyramid_note(levels: AlignmentLevels, height: int, width: int) -> st
     At 256×320 three levels (coarsest 64×80) failed on about one indoor pair in ten, ``auto``
     did not (docs/training.md "Rotation by image alignment at larger frames").
     """
-    count = pyramid_levels(levels, height, width)
-    side = min(height, width)
-    for _ in range(count - 1):
-        side //= 2
-    if levels == "auto" or side <= 2 * MIN_LEVEL_SIZE:
+    # each level floors the side by half, as avg_pool2d does ("auto" always ends below 16 px)
+    side = min(height, width) >> (pyramid_levels(levels, height, width) - 1)
+    if side <= 2 * MIN_LEVEL_SIZE:
         return None
     return (
         f"model.alignment_levels {levels} stops the rotation alignment's pyramid at a "
@@ -229,6 +226,7 @@ def shallow_pyramid_note(levels: AlignmentLevels, height: int, width: int) -> st
     )
 
 
+@torch.no_grad()
 def estimate_rotation(
     tgt: Tensor,
     ref: Tensor,
@@ -258,10 +256,8 @@ def estimate_rotation(
     work = torch.float64
     t0, r0, K0 = standardize(tgt.to(work)), standardize(ref.to(work)), K.to(work)
     pyramid = [(t0, r0, K0)]
-    for _ in range(pyramid_levels(levels, *tgt.shape[-2:]) - 1):
+    for _ in range(pyramid_levels(levels, *tgt.shape[-2:]) - 1):  # none below MIN_LEVEL_SIZE
         t, r, k = pyramid[-1]
-        if min(t.shape[-2:]) < 2 * MIN_LEVEL_SIZE:
-            break
         pyramid.append((F.avg_pool2d(t, 2), F.avg_pool2d(r, 2), _scaled_K(k, 0.5)))
     # Start from the rotation of the global shift (centre ray: du = fx·ry, dv = −fy·rx).
     shift = phase_correlation_shift(t0, r0)
