@@ -394,7 +394,10 @@ def make_loader(
     """The DataLoader of one epoch (``samples_per_epoch`` samples, last partial batch kept off).
 
     ``batch_size`` is the global batch; with ``world_size`` processes this one loads its shard
-    (:class:`EpochSampler`) in batches of ``batch_size / world_size``.
+    (:class:`EpochSampler`) in batches of ``batch_size / world_size``. Worker processes are
+    spawned, never forked, as :func:`thermodepth.parallel.run_jobs`' are: a forked worker of a
+    process that has run OpenCV's threads can deadlock on a lock held at the fork (seen in the
+    test suite: a worker stuck in CLAHE's mutex after a training in the same process).
     """
     sampler = EpochSampler(len(dataset), samples_per_epoch, seed, epoch, rank, world_size)
     return torch.utils.data.DataLoader(
@@ -403,6 +406,7 @@ def make_loader(
         sampler=sampler,
         num_workers=num_workers,
         worker_init_fn=worker_init if num_workers > 0 else None,
+        multiprocessing_context="spawn" if num_workers > 0 else None,
         drop_last=True,
     )
 
