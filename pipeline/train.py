@@ -11,6 +11,10 @@ params.yaml. A run killed part-way resumes from ``<checkpoint_dir>/last.pt`` on 
 With ``train.distributed.world_size`` W > 1 the script relaunches itself as W local torchrun
 workers (``torchrun --standalone --nproc-per-node W``); started by torchrun (several machines,
 README), it is one worker of the job. Rank 0 holds the checkpoint folder's lock and writes.
+
+``--time-limit MINUTES`` stops after the last whole epoch that fits (the next one, as long as the
+last, would end past the limit), keeps ``last.pt`` and exits 75 with no metrics, figure or
+curves written; the same command resumes it.
 """
 
 from __future__ import annotations
@@ -26,7 +30,10 @@ from thermodepth.params import SCENE_TYPES, load_params
 from thermodepth.predict import resolve_device
 from thermodepth.stage import run_stage
 from thermodepth.training import distributed
-from thermodepth.training.loop import TrainPaths, train
+from thermodepth.training.loop import TimeLimitReached, TrainPaths, train
+
+# EX_TEMPFAIL (sysexits.h): stopped at --time-limit, resumable; what schedulers requeue on
+EXIT_TIME_LIMIT = 75
 
 
 def main() -> None:
@@ -42,12 +49,22 @@ def main() -> None:
     )
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
     parser.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="MINUTES",
+        help="stop after the last whole epoch that fits in this many minutes, keep last.pt and "
+        f"exit {EXIT_TIME_LIMIT} (run again to resume; e.g. a cluster's wall-time limit)",
+    )
+    parser.add_argument(
         "--keep-complete",
         action="store_true",
         help="keep a finished run of the same params and data (write its outputs again) "
         "instead of retraining it (tools/run_profile.py)",
     )
     args = parser.parse_args()
+    if args.time_limit is not None and not args.time_limit > 0:
+        parser.error(f"--time-limit: expected minutes > 0, got {args.time_limit}")
     params = load_params(args.params)
     paths = TrainPaths(
         args.processed_root,
@@ -73,8 +90,15 @@ def main() -> None:
         if distributed.env_rank() == 0
         else contextlib.nullcontext()
     )
+    limit_s = None if args.time_limit is None else 60.0 * args.time_limit
     with lock:
-        train(paths, args.scene, params, keep_complete=args.keep_complete)
+        try:
+            train(paths, args.scene, params, keep_complete=args.keep_complete, time_limit_s=limit_s)
+        except TimeLimitReached as stopped:
+            # not a failure of the input, and no output written: DVC sees a non-zero exit
+            if distributed.env_rank() == 0:
+                print(stopped, file=sys.stderr)
+            sys.exit(EXIT_TIME_LIMIT)
 
 
 if __name__ == "__main__":

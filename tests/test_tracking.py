@@ -121,6 +121,18 @@ def test_failed_stage_marks_run_failed_and_reraises(project: Path) -> None:
     assert _client(project).get_run(run_id).info.status == "FAILED"
 
 
+@pytest.mark.slow
+def test_a_stop_on_purpose_marks_run_killed_not_failed(project: Path) -> None:
+    """Ctrl-C, and a stage's own stop (``pipeline/train.py --time-limit``), end KILLED.
+    (One test, one store: MLflow keeps an engine per URI, and pytest reuses a passed test's
+    temporary path.)"""
+    for stop in (KeyboardInterrupt, tracking.Interrupted):
+        with pytest.raises(stop), tracking.start_run("exp", "stop", project_root=project) as run:
+            run_id = run.run_id
+            raise stop("time limit")
+        assert _client(project).get_run(run_id).info.status == "KILLED", stop
+
+
 def _closed_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

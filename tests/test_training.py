@@ -727,6 +727,42 @@ def test_resume_after_sigkill_equals_uninterrupted(
     _assert_same_bytes(reference[0].checkpoint_dir, paths.checkpoint_dir)
 
 
+@pytest.mark.slow
+def test_time_limit_stops_after_a_whole_epoch_and_resumes_to_the_same_run(
+    tmp_path: Path,
+    data: tuple[Path, Path],
+    tiny_params: Params,
+    reference: tuple,
+    no_tracking: None,
+) -> None:
+    """``--time-limit``: after epoch 1 the next epoch cannot fit in a microsecond, so the stage
+    stops there with exit 75, last.pt at epoch 1 and no final output; a resume under a limit
+    it fits in ends as the uninterrupted run, byte for byte."""
+    params_file = tmp_path / "params.yaml"
+    params_file.write_text(yaml.safe_dump(config.to_dict(tiny_params)))
+    paths = _paths(data, tmp_path)
+    cmd = train_stage_command(
+        paths.processed_root, paths.cache_dir, paths.checkpoint_dir, paths.metrics_path,
+        paths.figure_path, SCENE, params_file,
+    )  # fmt: skip
+    env = {**os.environ, "THERMODEPTH_TRACKING": "off", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(
+        [*cmd, "--time-limit", "1e-8"], cwd=tmp_path, env=env, capture_output=True, text=True
+    )
+    assert proc.returncode == 75, proc.stderr
+    assert "stopped after epoch 1/3" in proc.stderr and "resume" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert load_checkpoint(paths.checkpoint_dir / "last.pt")["epoch"] == 1
+    for final in (paths.metrics_path, paths.figure_path, paths.curves):
+        assert not final.exists(), final
+    result = train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False,
+                   time_limit_s=3600.0)  # fmt: skip
+    assert result == reference[1]
+    _assert_same_bytes(reference[0].checkpoint_dir, paths.checkpoint_dir)
+    bad = subprocess.run([*cmd, "--time-limit", "0"], env=env, capture_output=True, text=True)
+    assert bad.returncode == 2 and "--time-limit: expected minutes > 0" in bad.stderr
+
+
 def test_data_fingerprint_follows_the_data_not_its_place(
     tmp_path: Path, data: tuple[Path, Path]
 ) -> None:

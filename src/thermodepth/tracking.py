@@ -53,6 +53,13 @@ TAG_EXPERIMENT = "thermodepth.experiment"
 ENV_REVISION = "THERMODEPTH_REVISION"
 
 DB_NAME = "mlflow.db"
+
+
+class Interrupted(Exception):
+    """A stage stopping on purpose before its end (e.g. ``pipeline/train.py --time-limit``):
+    :func:`start_run` ends its run KILLED, as for Ctrl-C, not FAILED."""
+
+
 ARTIFACTS_DIR = "mlartifacts"
 
 # MLflow 3.18 limits (mlflow/utils/validation.py): values longer than this are rejected.
@@ -561,7 +568,7 @@ def start_run(
     status = "FINISHED"
     try:
         yield run
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Interrupted):
         status = "KILLED"
         raise
     except BaseException:

@@ -86,6 +86,28 @@ class TrainPaths:
         return self.curves_path or self.metrics_path.with_suffix(".tsv")
 
 
+class TimeLimitReached(tracking.Interrupted):
+    """Training stopped at its time limit (``train(time_limit_s=...)``) after a whole epoch.
+
+    ``last.pt`` holds that epoch; nothing final (metrics, curves, figure) was written, and the
+    same call without the limit (or with a new one) resumes from it.
+    """
+
+    def __init__(self, scene: str, epoch: int, epochs: int, elapsed_s: float, limit_s: float):
+        self.epoch, self.epochs, self.elapsed_s = epoch, epochs, elapsed_s
+        super().__init__(
+            f"train {scene}: time limit {limit_s / 60:.1f} min: stopped after epoch "
+            f"{epoch}/{epochs} ({elapsed_s / 60:.1f} min; the next epoch would not end in "
+            "time); last.pt holds it, run the same command again to resume"
+        )
+
+
+def time_limit_stop(remaining_s: float, last_epoch_s: float) -> bool:
+    """Whether to stop after an epoch: the next one, as long as the last, would end past the
+    limit (an epoch is never cut: a first epoch longer than the limit still ends)."""
+    return last_epoch_s > remaining_s
+
+
 @dataclass
 class TrainState:
     """Counters and history carried by ``last.pt`` across a resume."""
@@ -408,6 +430,7 @@ def train(
     stop_after_epoch: int | None = None,
     progress: bool = True,
     keep_complete: bool = False,
+    time_limit_s: float | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) training of one scene type and write the stage outputs.
 
@@ -422,6 +445,10 @@ def train(
         keep_complete: a finished run of the same params and data in ``paths.checkpoint_dir``
             is kept and its outputs written again, instead of retrained
             (:func:`~thermodepth.training.resume.decide_resume`).
+        time_limit_s: wall seconds from this call; after an epoch whose successor (as long
+            as it) would end past them, stop and raise :class:`TimeLimitReached` (a cluster's
+            wall-time limit; ``pipeline/train.py --time-limit``, exit code 75). Every rank of a
+            data-parallel run stops after the same epoch (rank 0 decides).
 
     Returns:
         The metrics written to ``paths.metrics_path`` (empty when stopped early, and on every
@@ -431,13 +458,15 @@ def train(
     decides the resume, validates, writes and logs (:mod:`thermodepth.training.distributed`).
     """
     tp = params.train
+    # (deadline, limit): monotonic seconds at which time_limit_s runs out, and the limit
+    deadline = None if time_limit_s is None else (time.monotonic() + time_limit_s, time_limit_s)
     # A fixed intra-op thread count: the weights depend on it (train.threads, params.yaml).
     torch.set_num_threads(tp.threads)
     # the one device rule (train, eval, infer); each rank of a CUDA job takes GPU LOCAL_RANK
     with distributed.process_group(tp, resolve_device(tp.device)) as (ranks, device):
         return _train(
             paths, scene, params, ranks, device, project_root, stop_after_epoch, progress,
-            keep_complete,
+            keep_complete, deadline,
         )  # fmt: skip
 
 
@@ -451,6 +480,7 @@ def _train(
     stop_after_epoch: int | None,
     progress: bool,
     keep_complete: bool,
+    deadline: tuple[float, float] | None,
 ) -> dict[str, Any]:
     tp = params.train
     main = ranks.is_main
@@ -489,7 +519,9 @@ def _train(
     # epoch_size 0: one pass over the training groups per epoch (upstream's --epoch-size 0).
     iterations = tp.epoch_size or max(1, len(dataset) // tp.batch_size)
     if not main:
-        return _train_other_rank(dataset, model, optimizer, params, ranks, st, iterations, parallel)
+        return _train_other_rank(
+            dataset, model, optimizer, params, ranks, st, iterations, parallel, deadline
+        )
     validator = Validator(val_seqs, params, scene, cache, train_sequences=train_seqs)
     baseline = validator.constant_baseline
     baselines = validator.baseline_metrics()
@@ -589,6 +621,13 @@ def _train(
             distributed.barrier(ranks)  # the others wait in it while this rank validates
             if stop_after_epoch is not None and st.epoch >= stop_after_epoch:
                 return {}
+            if deadline is not None and st.epoch < tp.epochs:
+                end, limit = deadline
+                remaining = end - time.monotonic()
+                if distributed.broadcast(time_limit_stop(remaining, st.epoch_seconds[-1]), ranks):
+                    epoch_bar.close()
+                    run.set_tags({"thermodepth.stopped": f"time limit after epoch {st.epoch}"})
+                    raise TimeLimitReached(scene, st.epoch, tp.epochs, limit - remaining, limit)
         epoch_bar.close()
         result = _final_metrics(scene, params, st, validator)
         write_json(paths.metrics_path, result)
@@ -692,17 +731,24 @@ def _train_other_rank(
     st: TrainState,
     iterations: int,
     parallel: torch.nn.Module | None,
+    deadline: tuple[float, float] | None,
 ) -> dict[str, Any]:
     """Ranks 1..W-1: the same steps as rank 0 (the collectives must match one for one), then
-    wait at the end of every epoch while rank 0 validates and writes; nothing is written."""
+    wait at the end of every epoch while rank 0 validates and writes; nothing is written.
+    Under a time limit they stop after the epoch rank 0 stops after."""
     silent = tracking.Run(None, None, "disabled")
-    for epoch in range(st.epoch, params.train.epochs):
+    epochs = params.train.epochs
+    for epoch in range(st.epoch, epochs):
         _train_epoch(
             dataset, model, optimizer, params, ranks, parallel, st, iterations, epoch, silent,
             progress=False,
         )  # fmt: skip
         st.epoch = epoch + 1
         distributed.barrier(ranks)
+        if deadline is not None and st.epoch < epochs and distributed.broadcast(None, ranks):
+            end, limit = deadline
+            elapsed = limit - (end - time.monotonic())
+            raise TimeLimitReached(f"rank {ranks.rank}", st.epoch, epochs, elapsed, limit)
     return {}
 
 
