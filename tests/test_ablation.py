@@ -5,6 +5,9 @@ end to end in test_pipeline_e2e.py."""
 from __future__ import annotations
 
 import json
+import signal
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +29,7 @@ from thermodepth.ablation import (
 )
 from thermodepth.config import ParamsError
 from thermodepth.metric_keys import DEPTH_METRIC_KEYS
-from thermodepth.runs import plan
+from thermodepth.runs import plan, run_commands
 from thermodepth.stage import StageError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -359,3 +362,21 @@ def test_the_committed_table3_grid_is_valid_for_params_yaml(tmp_path: Path) -> N
     assert all(p["train"]["epochs"] == 5 for p in methods.values())
     assert all(p["model"]["input_normalization"] == "fixed" for p in methods.values())
     assert methods["supervised"]["train"]["mode"] == "supervised"
+
+
+def test_run_commands_accept_given_codes_and_kill_at_the_timeout(tmp_path: Path) -> None:
+    """Exit 75 passes where it is an ok code and fails where not; a command past the timeout is
+    killed (its code -SIGKILL) and fails, and ``check=False`` returns the codes instead."""
+    py = sys.executable
+    quick = {"ok": [py, "-c", "pass"], "stopped": [py, "-c", "raise SystemExit(75)"]}
+    assert run_commands(quick, tmp_path, ok_codes=(0, 75)) == {"ok": 0, "stopped": 75}
+    with pytest.raises(StageError, match=r"1 step\(s\) failed; see .*stopped\.log"):
+        run_commands(quick, tmp_path)
+    slow = {"ok": [py, "-c", "print(1)"], "slow": [py, "-c", "import time; time.sleep(30)"]}
+    started = time.monotonic()
+    with pytest.raises(StageError, match="slow killed at the 2 s limit"):
+        run_commands(slow, tmp_path, timeout_s=2.0)
+    assert time.monotonic() - started < 20
+    codes = run_commands(slow, tmp_path, timeout_s=2.0, check=False)
+    assert codes == {"ok": 0, "slow": -signal.SIGKILL}
+    assert (tmp_path / "ok.log").read_text() == "1\n"

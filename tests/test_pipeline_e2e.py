@@ -271,3 +271,34 @@ def test_ablation_grid_runs_every_cell_tags_mlflow_resumes_and_reports(project: 
     changed = _ablation(project, "mini.yaml")
     assert changed.returncode != 0
     assert "this cell was run with other params" in changed.stderr
+
+
+def test_gpu_curve_dry_run_trains_evaluates_and_bundles(project: Path) -> None:
+    """tools/gpu_curve.py on the CPU with the tiny overlay (the device run's dry run): the
+    paper profile plus a variant on the project's data, its curve from last.pt, the test
+    tables, and a bundle a device call can return (at most 8 files, one folder)."""
+    out, bundle = project / "runs" / "gpu", project / "bundle"
+    proc = _tool(
+        project, "gpu_curve.py", "--out", str(out), "--data", str(project / "data"),
+        "--params", str(project / "params.yaml"), "--overlay", "profiles/tiny.yaml",
+        "--runs", "none:indoor", "--minutes", "4", "--eval-minutes", "2",
+        "--bundle", str(bundle),
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    params = yaml.safe_load((out / "none_indoor" / "params.yaml").read_text())
+    assert params["model"]["pose_prior"] == "none"  # the variant
+    assert params["loss"]["lambda_sm"] == 0.1  # the paper profile under it
+    assert params["train"]["height"] == 48  # the overlay last
+    files = sorted(p.name for p in bundle.iterdir())
+    assert files == sorted(["summary.md", "results.md", "curves.tsv", "env.json", "logs.txt",
+                            "curves_none_indoor.png"]), files  # fmt: skip
+    summary = (bundle / "summary.md").read_text()
+    assert "| none_indoor | finished | 2 | 4 |" in summary, summary
+    rows = (bundle / "curves.tsv").read_text().splitlines()
+    assert rows[0].startswith("run\tepoch\t") and len(rows) == 3, rows
+    assert [r.split("\t")[:2] for r in rows[1:]] == [["none_indoor", "1"], ["none_indoor", "2"]]
+    assert "## Pose (Table II layout)" in (bundle / "results.md").read_text()
+    assert json.loads((bundle / "env.json").read_text())["exit_codes"]["pose_none_indoor"] == 0
+    assert _changed_stages(project) == set()  # the workspace's DVC outputs are untouched
+    bad = _tool(project, "gpu_curve.py", "--out", str(out), "--runs", "paper:attic")
+    assert bad.returncode == 1 and "expected VARIANT:SCENE" in bad.stderr, bad.stderr

@@ -13,7 +13,8 @@ import os
 import subprocess
 import sys
 import threading
-from collections.abc import Mapping, Sequence
+import time
+from collections.abc import Collection, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -92,28 +93,49 @@ def step_command(step: str, scene: str, paths: RunPaths) -> list[str]:
 
 
 def run_commands(
-    commands: Mapping[str, list[str]], log_dir: Path, env: Mapping[str, str] | None = None
-) -> None:
+    commands: Mapping[str, list[str]],
+    log_dir: Path,
+    env: Mapping[str, str] | None = None,
+    *,
+    ok_codes: Collection[int] = (0,),
+    timeout_s: float | None = None,
+    check: bool = True,
+) -> dict[str, int]:
     """Run the commands (by name) at the same time, each logging to ``<log_dir>/<name>.log``;
-    raise once all have ended if any failed.
+    raise once all have ended if any failed (``check``). Returns each command's exit code.
 
     One thread each (``OMP_NUM_THREADS`` defaults to 1: the 2-core default); ``env`` adds to the
-    environment (e.g. :data:`ENV_EXPERIMENT`).
+    environment (e.g. :data:`ENV_EXPERIMENT`). ``ok_codes``: the exit codes that are no failure
+    (e.g. 75, ``pipeline/train.py --time-limit``). ``timeout_s``: after that many seconds the
+    commands still running are killed, and count as failed (their outputs are written
+    atomically, so a killed step leaves none; its code is ``-SIGKILL``).
     """
     full_env = os.environ | {"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
     full_env |= dict(env or {})
     log_dir.mkdir(parents=True, exist_ok=True)
-    procs = []
+    procs = {}
     for name, cmd in commands.items():
         log = log_dir / f"{name}.log"
         print(f"$ {' '.join(cmd[1:])}  (log: {log})", flush=True)
         with open(log, "w") as fh:
-            procs.append(
-                (log, subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=full_env))
-            )
-    failed = [str(log) for log, proc in procs if proc.wait() != 0]
-    if failed:
-        raise StageError(f"{len(failed)} step(s) failed; see {', '.join(failed)}")
+            procs[name] = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=full_env)
+    end = None if timeout_s is None else time.monotonic() + timeout_s
+    codes, timed_out = {}, []
+    for name, proc in procs.items():
+        try:
+            left = None if end is None else max(0.0, end - time.monotonic())
+            codes[name] = proc.wait(timeout=left)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            codes[name] = proc.wait()
+            timed_out.append(name)
+    failed = [f"{log_dir / name}.log" for name, code in codes.items() if code not in ok_codes]
+    if failed and check:
+        late = (
+            f" ({', '.join(timed_out)} killed at the {timeout_s:.0f} s limit)" if timed_out else ""
+        )
+        raise StageError(f"{len(failed)} step(s) failed{late}; see {', '.join(failed)}")
+    return codes
 
 
 # ------------------------------------------------------- ablation grids (thermodepth.ablation)
