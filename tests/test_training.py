@@ -310,6 +310,45 @@ def test_workers_give_identical_batches(
         assert torch.equal(x["group"], y["group"])
 
 
+def test_one_loader_with_persistent_workers_serves_every_epoch(
+    data: tuple[Path, Path], tiny_params: Params
+) -> None:
+    """The training's loader is made once (its spawned workers persist) and pointed at each
+    epoch: its batches are those of a fresh in-process loader of that epoch."""
+    dset = _dataset(data, tiny_params)
+    loader = ds.make_loader(dset, 2, 4, seed=3, epoch=0, num_workers=1)
+    assert loader.persistent_workers
+    orders = {}
+    for epoch in (0, 1, 5):
+        fresh = list(ds.make_loader(dset, 2, 4, seed=3, epoch=epoch, num_workers=0))
+        served = list(ds.set_epoch(loader, epoch))
+        assert len(served) == len(fresh) == 2
+        for x, y in zip(fresh, served, strict=True):
+            assert torch.equal(x["inputs"], y["inputs"]) and torch.equal(x["group"], y["group"])
+        orders[epoch] = torch.cat([b["group"] for b in served]).tolist()
+    assert len({tuple(o) for o in orders.values()}) > 1, orders  # the epoch does change them
+    with pytest.raises(TypeError, match="set_epoch: a make_loader loader"):
+        ds.set_epoch(torch.utils.data.DataLoader(dset), 1)
+
+
+def test_a_pickled_dataset_carries_the_cache_paths_not_its_arrays(
+    data: tuple[Path, Path], tiny_params: Params
+) -> None:
+    """What a spawned worker receives: the memory-mapped groups re-mapped from the cache's
+    files, not pickled as their bytes (356 MB per worker and epoch indoors at 256x320)."""
+    import pickle
+
+    dset = _dataset(data, tiny_params)
+    mapped_bytes = sum(int(g.nbytes) for g in dset._groups)
+    blob = pickle.dumps(dset)
+    assert len(blob) < mapped_bytes / 4, (len(blob), mapped_bytes)
+    again = pickle.loads(blob)
+    assert all(isinstance(g, np.memmap) for g in again._groups)
+    for key in [(0, 0), (1, len(dset) - 1)]:
+        a, b = dset[key], again[key]
+        assert all(np.array_equal(np.asarray(a[k]), np.asarray(b[k])) for k in a)
+
+
 # --- loss image order (train.loss_image_order) -----------------------------------------------
 def _ordered_dataset(
     data: tuple[Path, Path], params: Params, order: str, **kw: Any

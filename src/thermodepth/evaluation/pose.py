@@ -53,6 +53,7 @@ def alignment_relative_poses(
     K: np.ndarray,
     translation: np.ndarray,
     batch_size: int = 8,
+    device: torch.device | str = "cpu",
 ) -> np.ndarray:
     """The ``alignment_cv`` baseline: ``(i+1)_T_i = [R_est | translation]`` for consecutive frames.
 
@@ -68,6 +69,8 @@ def alignment_relative_poses(
         params: the checkpoint's params (resolution, input normalization and units).
         K: ``[3, 3]`` intrinsics at ``H × W``.
         translation: ``[3]`` translation of every step (``(i+1)_t_i``, metres).
+        device: where the alignment runs (the evaluated model's: at 256×320 and 6 levels it
+            costs ~0.13 s a pair on one CPU thread).
 
     Returns:
         float64 ``[N − 1, 4, 4]``.
@@ -78,15 +81,15 @@ def alignment_relative_poses(
     if translation.shape != (3,):
         raise ValueError(f"alignment_relative_poses: translation [3], got {translation.shape}")
     size = (params.train.height, params.train.width)
-    K_model = torch.from_numpy(scale_intrinsics(K, raws.shape[1:], size)).float()
+    K_model = torch.from_numpy(scale_intrinsics(K, raws.shape[1:], size)).float().to(device)
     rotations = []
     for chunk in consecutive_input_chunks(raws, params, batch_size):
-        imgs = torch.from_numpy(chunk)
+        imgs = torch.from_numpy(chunk).to(device)
         pairs_K = K_model.expand(len(imgs) - 1, 3, 3)
         rotation = estimate_rotation(
             imgs[:-1], imgs[1:], pairs_K, levels=params.model.alignment_levels
         )
-        rotations.append(rotation.double().numpy())
+        rotations.append(rotation.double().cpu().numpy())
     out = np.tile(np.eye(4), (len(raws) - 1, 1, 1))
     out[:, :3, :3] = np.concatenate(rotations)
     out[:, :3, 3] = translation
@@ -114,9 +117,9 @@ def _sequence_pose(
         )
         for name, step in baseline_steps.items()
     }
-    aligned = alignment_relative_poses(
-        raws, model_params, seq.K, baseline_steps[CONSTANT_VELOCITY][:3, 3], batch_size
-    )
+    step = baseline_steps[CONSTANT_VELOCITY][:3, 3]
+    device = next(model.parameters()).device
+    aligned = alignment_relative_poses(raws, model_params, seq.K, step, batch_size, device)
     baselines[ALIGNMENT_CV] = snippet_summary(snippet_pairs(seq.poses, aligned, snippet))
     # the classical row: each consecutive pair mapped by the model's own mapping, at the
     # processed resolution

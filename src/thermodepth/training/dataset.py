@@ -32,7 +32,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import get_args
+from typing import Any, get_args
 
 import cv2
 import numpy as np
@@ -218,6 +218,18 @@ class GroupDataset(torch.utils.data.Dataset):
                 )
             self._items.extend((si, g) for g in range(groups.shape[0]))
 
+    def __getstate__(self) -> dict[str, Any]:
+        # A spawned DataLoader worker gets the dataset pickled: memory-mapped groups would go as
+        # their data (356 MB indoors at 256x320, per worker and epoch); the cache pickles as
+        # its paths (MappingCache.__getstate__), and each process maps the groups itself.
+        state = self.__dict__.copy()
+        state["_groups"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._groups = [self.cache.groups(s.name) for s in self.sequences]
+
     @classmethod
     def from_params(
         cls,
@@ -391,13 +403,15 @@ def make_loader(
     rank: int = 0,
     world_size: int = 1,
 ) -> torch.utils.data.DataLoader:
-    """The DataLoader of one epoch (``samples_per_epoch`` samples, last partial batch kept off).
+    """The DataLoader of epoch ``epoch`` (``samples_per_epoch`` samples, last partial batch kept
+    off), and of any later one: set ``loader.sampler.epoch`` before a pass (:func:`set_epoch`).
 
     ``batch_size`` is the global batch; with ``world_size`` processes this one loads its shard
     (:class:`EpochSampler`) in batches of ``batch_size / world_size``. Worker processes are
     spawned, never forked, as :func:`thermodepth.parallel.run_jobs`' are: a forked worker of a
     process that has run OpenCV's threads can deadlock on a lock held at the fork (seen in the
-    test suite: a worker stuck in CLAHE's mutex after a training in the same process).
+    test suite: a worker stuck in CLAHE's mutex after a training in the same process). They
+    persist across epochs: a spawned worker takes seconds to start (it imports torch).
     """
     sampler = EpochSampler(len(dataset), samples_per_epoch, seed, epoch, rank, world_size)
     return torch.utils.data.DataLoader(
@@ -407,8 +421,18 @@ def make_loader(
         num_workers=num_workers,
         worker_init_fn=worker_init if num_workers > 0 else None,
         multiprocessing_context="spawn" if num_workers > 0 else None,
+        persistent_workers=num_workers > 0,
         drop_last=True,
     )
+
+
+def set_epoch(loader: torch.utils.data.DataLoader, epoch: int) -> torch.utils.data.DataLoader:
+    """Point a :func:`make_loader` loader at ``epoch`` (its keys and order); returns it."""
+    sampler = loader.sampler
+    if not isinstance(sampler, EpochSampler):
+        raise TypeError(f"set_epoch: a make_loader loader, got a {type(sampler).__name__} sampler")
+    sampler.epoch = epoch
+    return loader
 
 
 def processed_sequences(root: str | Path, names: Sequence[str]) -> list[ProcessedSequence]:

@@ -46,6 +46,7 @@ from thermodepth.training.dataset import (
     GroupDataset,
     make_loader,
     processed_sequences,
+    set_epoch,
 )
 from thermodepth.training.figures import (
     save_training_curves,
@@ -568,6 +569,7 @@ def _train(
                     checkpoint_hashes[name] = sha256_file(path)
             run.set_tags({tracking.checkpoint_tag(n): h for n, h in checkpoint_hashes.items()})
         run.log_metrics({f"baseline_{k}": float(v) for k, v in baseline.items()}, step=0)
+        loader = _train_loader(dataset, params, ranks, iterations, st.epoch)
         epoch_bar = tqdm(
             range(st.epoch, tp.epochs),
             desc=f"train {scene}",
@@ -579,7 +581,7 @@ def _train(
         for epoch in epoch_bar:
             epoch_started = time.monotonic()
             means = _train_epoch(
-                dataset, model, optimizer, params, ranks, parallel, st, iterations, epoch, run,
+                loader, model, optimizer, params, ranks, parallel, st, iterations, epoch, run,
                 progress,
             )  # fmt: skip
             val = validator.run(model)
@@ -666,10 +668,11 @@ def _train(
     return result
 
 
-def _epoch_loader(
+def _train_loader(
     dataset: GroupDataset, params: Params, ranks: distributed.Ranks, iterations: int, epoch: int
 ) -> torch.utils.data.DataLoader:
-    """This rank's loader of one epoch: ``iterations`` global batches of ``train.batch_size``."""
+    """This rank's loader: ``iterations`` global batches of ``train.batch_size`` per epoch, from
+    ``epoch`` on (:func:`~thermodepth.training.dataset.set_epoch`; its workers persist)."""
     tp = params.train
     return make_loader(
         dataset,
@@ -684,7 +687,7 @@ def _epoch_loader(
 
 
 def _train_epoch(
-    dataset: GroupDataset,
+    loader: torch.utils.data.DataLoader,
     model: DepthPoseNet,
     optimizer: torch.optim.Optimizer,
     params: Params,
@@ -704,7 +707,7 @@ def _train_epoch(
     model.train()
     sums: dict[str, float] = {}
     bar = tqdm(
-        _epoch_loader(dataset, params, ranks, iterations, epoch),
+        set_epoch(loader, epoch),
         desc=f"epoch {epoch + 1}/{params.train.epochs}",
         unit="it",
         leave=False,
@@ -738,9 +741,10 @@ def _train_other_rank(
     Under a time limit they stop after the epoch rank 0 stops after."""
     silent = tracking.Run(None, None, "disabled")
     epochs = params.train.epochs
+    loader = _train_loader(dataset, params, ranks, iterations, st.epoch)
     for epoch in range(st.epoch, epochs):
         _train_epoch(
-            dataset, model, optimizer, params, ranks, parallel, st, iterations, epoch, silent,
+            loader, model, optimizer, params, ranks, parallel, st, iterations, epoch, silent,
             progress=False,
         )  # fmt: skip
         st.epoch = epoch + 1
