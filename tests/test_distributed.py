@@ -113,7 +113,7 @@ def _paths(data: tuple[Path, Path], out: Path) -> TrainPaths:
 
 
 def _stage(
-    data: tuple[Path, Path], out: Path, params: Params, marker: str = ""
+    data: tuple[Path, Path], out: Path, params: Params, marker: str = "", *extra: str
 ) -> subprocess.Popen[bytes]:
     """``pipeline/train.py`` as the train stage runs it (relaunching itself under torchrun)."""
     out.mkdir(parents=True, exist_ok=True)
@@ -132,7 +132,7 @@ def _stage(
         "THERMODEPTH_TEST_MARKER": marker,  # finds this job's workers in /proc
     }
     return subprocess.Popen(
-        cmd, cwd=out, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        [*cmd, *extra], cwd=out, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )
 
 
@@ -436,6 +436,27 @@ def test_kill_one_rank_then_rerun_resumes(
     assert torch.equal(resumed["history"]["step_loss"], reference["history"]["step_loss"])
     assert json.loads(paths.metrics_path.read_text())["global_step"] == 4
     for name in ("last", "best_depth", "best_pose"):  # the bytes DVC hashes
+        ours, theirs = paths.checkpoint_dir, two_process_run.checkpoint_dir
+        assert (ours / f"{name}.pt").read_bytes() == (theirs / f"{name}.pt").read_bytes(), name
+
+
+@pytest.mark.slow
+def test_time_limit_stops_every_rank_after_the_same_epoch(
+    tmp_path: Path, data: tuple[Path, Path], two_process_run: TrainPaths
+) -> None:
+    """``--time-limit`` in a 2-process job: rank 0 decides after epoch 1 and both ranks stop
+    there (no rank waits forever in a collective); the rerun resumes to the uninterrupted
+    run's bytes."""
+    paths = _paths(data, tmp_path)
+    code, err = _finish(_stage(data, tmp_path, _params(WORLD), "", "--time-limit", "1e-8"))
+    assert code != 0  # the workers' 75, reported by torchrun as its failure
+    assert "time limit" in err and "stopped after epoch 1/2" in err, err[-2000:]
+    assert load_checkpoint(paths.checkpoint_dir / "last.pt")["epoch"] == 1
+    assert not paths.metrics_path.exists()
+    code, err = _finish(_stage(data, tmp_path, _params(WORLD)))
+    assert code == 0, err
+    assert paths.metrics_path.read_bytes() == two_process_run.metrics_path.read_bytes()
+    for name in ("last", "best_depth", "best_pose"):
         ours, theirs = paths.checkpoint_dir, two_process_run.checkpoint_dir
         assert (ours / f"{name}.pt").read_bytes() == (theirs / f"{name}.pt").read_bytes(), name
 

@@ -266,78 +266,82 @@ def main() -> None:
 
     device_name = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "CPU only"
     print(f"gpu_curve: {device_name}, {cpus} cores, runs {', '.join(args.runs)}", flush=True)
-    _prepare_data(prep_params, data, sorted({s for _, s in runs}), logs)
-    facts: dict[str, Any] = {
-        "device_name": device_name,
-        "torch": torch.__version__,
-        "python": platform.python_version(),
-        "cpus": cpus,
-        "minutes": args.minutes,
-        "data_minutes": (time.monotonic() - started) / 60,
-        "runs": args.runs,
-    }
+    codes: dict[str, int] = {}
+    try:  # whatever happens, the bundle gets the logs (a device call returns nothing else)
+        _prepare_data(prep_params, data, sorted({s for _, s in runs}), logs)
+        facts: dict[str, Any] = {
+            "device_name": device_name,
+            "torch": torch.__version__,
+            "python": platform.python_version(),
+            "cpus": cpus,
+            "minutes": args.minutes,
+            "data_minutes": (time.monotonic() - started) / 60,
+            "runs": args.runs,
+        }
 
-    train_limit = (deadline - time.monotonic()) / 60 - args.eval_minutes
-    if train_limit <= 0:
-        raise StageError(f"--minutes {args.minutes}: no time left to train after the data")
-    facts["train_limit_minutes"] = train_limit
-    trains = {}
-    for (variant, scene), paths in run_paths.items():
-        cmd = [*step_command("train", scene, paths), "--time-limit", f"{train_limit:.3f}"]
-        trains[f"train_{run_name(variant, scene)}"] = cmd
-    # an epoch is never cut by --time-limit: one that overruns is killed a grace later, and the
-    # epochs before it still give the curve (last.pt is written atomically)
-    grace = min(90.0, 15.0 * train_limit)
-    codes = run_commands(
-        trains, logs, ok_codes=(0, EXIT_TIME_LIMIT), timeout_s=60 * train_limit + grace,
-        check=False,
-    )  # fmt: skip
+        train_limit = (deadline - time.monotonic()) / 60 - args.eval_minutes
+        if train_limit <= 0:
+            raise StageError(f"--minutes {args.minutes}: no time left to train after the data")
+        facts["train_limit_minutes"] = train_limit
+        trains = {}
+        for (variant, scene), paths in run_paths.items():
+            cmd = [*step_command("train", scene, paths), "--time-limit", f"{train_limit:.3f}"]
+            trains[f"train_{run_name(variant, scene)}"] = cmd
+        # an epoch is never cut by --time-limit: one that overruns is killed a grace later, and the
+        # epochs before it still give the curve (last.pt is written atomically)
+        grace = min(45.0, 10.0 * train_limit)
+        codes |= run_commands(
+            trains, logs, ok_codes=(0, EXIT_TIME_LIMIT), timeout_s=60 * train_limit + grace,
+            check=False,
+        )  # fmt: skip
 
-    rows = []
-    for (variant, scene), paths in run_paths.items():
-        name = run_name(variant, scene)
-        epochs, seconds, step_loss, _ = _curve(paths.out / "checkpoints" / scene)
-        if not epochs:
-            continue
-        curves = write_training_curves_tsv(epochs, seconds, paths.out / "curves.tsv")
-        head, *body = curves.read_text().splitlines()
-        rows += ([] if rows else [f"run\t{head}"]) + [f"{name}\t{line}" for line in body]
-        if step_loss is not None:
-            save_training_curves(epochs, step_loss.numpy(), out / f"curves_{name}.png",
-                                 f"{name} ({device_name})")  # fmt: skip
-    if rows:
-        write_text(out / "curves.tsv", "\n".join(rows) + "\n")
+        rows = []
+        for (variant, scene), paths in run_paths.items():
+            name = run_name(variant, scene)
+            epochs, seconds, step_loss, _ = _curve(paths.out / "checkpoints" / scene)
+            if not epochs:
+                continue
+            curves = write_training_curves_tsv(epochs, seconds, paths.out / "curves.tsv")
+            head, *body = curves.read_text().splitlines()
+            rows += ([] if rows else [f"run\t{head}"]) + [f"{name}\t{line}" for line in body]
+            if step_loss is not None:
+                save_training_curves(epochs, step_loss.numpy(), out / f"curves_{name}.png",
+                                     f"{name} ({device_name})")  # fmt: skip
+        if rows:
+            write_text(out / "curves.tsv", "\n".join(rows) + "\n")
 
-    eval_left = deadline - time.monotonic()
-    evals = {}
-    for (variant, scene), paths in run_paths.items():
-        name = run_name(variant, scene)
-        if codes.get(f"train_{name}") in (0, EXIT_TIME_LIMIT):
-            evals[f"depth_{name}"] = step_command("depth", scene, paths)
-            evals[f"pose_{name}"] = step_command("pose", scene, paths)
-    eval_started = time.monotonic()
-    if evals and eval_left > 10:
-        codes |= run_commands(evals, logs, timeout_s=eval_left - 5, check=False)
-    facts["eval_minutes"] = (time.monotonic() - eval_started) / 60
-    reports = []
-    for (variant, scene), paths in run_paths.items():
-        name = run_name(variant, scene)
-        if any((paths.out / "metrics").glob("*_*.json")):
-            title, source = f"Test split: {name}", f"tools/gpu_curve.py, `{paths.params_file}`"
-            report = write_report(
-                paths.out / "metrics", paths.out / "results.md", title=title, source=source
-            )
-            reports.append(report.read_text())
-    if reports:
-        write_text(out / "results.md", "\n\n".join(reports))
-    facts["exit_codes"] = codes
-    facts["commands"] = {k: " ".join(v[1:]) for k, v in {**trains, **evals}.items()}
-    write_json(out / "env.json", facts)
-    write_text(out / "summary.md", _summary(runs, out, codes, facts))
-    print((out / "summary.md").read_text())
-    if args.bundle is not None:
-        copied = _bundle(out, args.bundle, runs)
-        print(f"gpu_curve: {len(copied)} files in {args.bundle}")
+        eval_left = deadline - time.monotonic()
+        evals = {}
+        for (variant, scene), paths in run_paths.items():
+            name = run_name(variant, scene)
+            if codes.get(f"train_{name}") in (0, EXIT_TIME_LIMIT):
+                evals[f"depth_{name}"] = step_command("depth", scene, paths)
+                evals[f"pose_{name}"] = step_command("pose", scene, paths)
+        eval_started = time.monotonic()
+        if evals and eval_left > 10:
+            codes |= run_commands(evals, logs, timeout_s=eval_left - 5, check=False)
+        facts["eval_minutes"] = (time.monotonic() - eval_started) / 60
+        reports = []
+        for (variant, scene), paths in run_paths.items():
+            name = run_name(variant, scene)
+            found = [*(paths.out / "metrics").glob("depth_*.json")]
+            if found or any((paths.out / "metrics").glob("pose_*.json")):
+                title, source = f"Test split: {name}", f"tools/gpu_curve.py, `{paths.params_file}`"
+                report = write_report(
+                    paths.out / "metrics", paths.out / "results.md", title=title, source=source
+                )
+                reports.append(report.read_text())
+        if reports:
+            write_text(out / "results.md", "\n\n".join(reports))
+        facts["exit_codes"] = codes
+        facts["commands"] = {k: " ".join(v[1:]) for k, v in {**trains, **evals}.items()}
+        write_json(out / "env.json", facts)
+        write_text(out / "summary.md", _summary(runs, out, codes, facts))
+        print((out / "summary.md").read_text())
+    finally:
+        if args.bundle is not None:
+            copied = _bundle(out, args.bundle, runs)
+            print(f"gpu_curve: {len(copied)} files in {args.bundle}")
     failed = [k for k, c in codes.items() if c not in (0, EXIT_TIME_LIMIT)]
     if failed:
         raise StageError(f"{', '.join(failed)} failed or were cut off; see {logs}")
