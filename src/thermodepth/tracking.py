@@ -55,11 +55,6 @@ ENV_REVISION = "THERMODEPTH_REVISION"
 DB_NAME = "mlflow.db"
 
 
-class Interrupted(Exception):
-    """A stage stopping on purpose before its end (e.g. ``pipeline/train.py --time-limit``):
-    :func:`start_run` ends its run KILLED, as for Ctrl-C, not FAILED."""
-
-
 ARTIFACTS_DIR = "mlartifacts"
 
 # MLflow 3.18 limits (mlflow/utils/validation.py): values longer than this are rejected.
@@ -100,6 +95,11 @@ _MLFLOW_ENV_DEFAULTS = {
 _LOCAL_STORE_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql", "file")
 
 _UNSAFE_NAME_CHARS = re.compile(r"[^A-Za-z0-9_.@-]+")
+
+
+class Interrupted(Exception):
+    """A stage stopping on purpose before its end (e.g. ``pipeline/train.py --time-limit``):
+    :func:`start_run` ends its run KILLED, as for Ctrl-C, not FAILED."""
 
 
 class TrackingWarning(UserWarning):
