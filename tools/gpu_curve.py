@@ -20,7 +20,9 @@ makes it a one-minute dry run (tests/test_pipeline_e2e.py runs it so).
    baselines computed on the same validation frames), as ``curves.tsv`` (one ``run`` column
    more) and the train stage's figure ``curves_<run>.png``.
 4. **Test**: ``eval_depth`` and ``eval_pose`` of each run's best checkpoints while time is left
-   (killed at the deadline; their outputs are atomic), tables in ``results.md``.
+   (killed at the deadline; their outputs are atomic), tables in ``results.md``; beside them
+   ``thermodepth infer`` of the first run's depth network on a validation sequence (the
+   inference path's smoke on the device, issue 15).
 5. ``summary.md``: per run the epochs, iterations and seconds per iteration, then the val curve
    against its baselines; ``env.json``: the machine, the versions and the commands.
 
@@ -46,6 +48,7 @@ import yaml
 
 from thermodepth.checkpoint import checkpoint_path, load_checkpoint
 from thermodepth.config import apply_overlay, load_yaml_file
+from thermodepth.data.layout import PROC_THERMAL_DIR, read_split
 from thermodepth.fileio import sha256_file, write_json, write_text
 from thermodepth.params import SCENE_TYPES, params_from_dict
 from thermodepth.report import write_report
@@ -131,6 +134,25 @@ def _curve(checkpoint_dir: Path) -> tuple[list[dict[str, float]], list[float], A
     return epochs, seconds, history.get("step_loss"), int(state["global_step"])
 
 
+def _infer_command(
+    run_paths: dict[tuple[str, str], RunPaths], codes: dict[str, int], out: Path
+) -> list[str] | None:
+    """``thermodepth infer`` of the first trained run's depth network on its first validation
+    sequence's raw frames (the smoke of the inference path on the device; issue 15)."""
+    for (variant, scene), paths in run_paths.items():
+        best = checkpoint_path(paths.out / "checkpoints" / scene, "best_depth")
+        if (
+            codes.get(f"train_{run_name(variant, scene)}") in (0, EXIT_TIME_LIMIT)
+            and best.is_file()
+        ):
+            frames = (
+                paths.processed / read_split(paths.processed, "val", scene)[0] / PROC_THERMAL_DIR
+            )
+            return [sys.executable, "-m", "thermodepth.cli", "infer", "--checkpoint", str(best),
+                    "--input", str(frames), "--output", str(out), "--no-png"]  # fmt: skip
+    return None
+
+
 def _fmt(value: Any) -> str:
     return "–" if value is None else f"{float(value):.4f}"
 
@@ -147,7 +169,7 @@ def _summary(
         f"{facts.get('eval_minutes', 0.0):.1f} min. The params of each run: "
         "`<out>/<run>/params.yaml` (the paper profile plus the variant).",
         "",
-        "| run | training exit | epochs done | iterations | s / iteration | best val AbsRel "
+        "| run | training exit | epochs done | iterations | s / iteration (with validation) | best val AbsRel "
         "(epoch) | layout prior | best val ATE (epoch) | constant velocity ATE |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
@@ -179,6 +201,11 @@ def _summary(
         for record, sec in zip(epochs, seconds, strict=True):
             cells = " | ".join(_fmt(record.get(k)) for k, _ in CURVE_COLUMNS)
             detail.append(f"| {int(record['epoch'])} | {cells} | {sec:.1f} |")
+    if "infer" in codes:
+        log = out / "logs" / "infer.log"
+        said = [ln for ln in _tail(log, 4000).splitlines() if ln.strip()] if log.is_file() else []
+        lines += ["", f"Inference smoke (`thermodepth infer`, device auto): exit {codes['infer']}; "
+                  f"{said[-1] if said else 'no output'}"]  # fmt: skip
     return "\n".join(lines + detail) + "\n"
 
 
@@ -317,6 +344,9 @@ def main() -> None:
             if codes.get(f"train_{name}") in (0, EXIT_TIME_LIMIT):
                 evals[f"depth_{name}"] = step_command("depth", scene, paths)
                 evals[f"pose_{name}"] = step_command("pose", scene, paths)
+        infer = _infer_command(run_paths, codes, out / "infer")
+        if infer is not None:
+            evals["infer"] = infer
         eval_started = time.monotonic()
         if evals and eval_left > 10:
             codes |= run_commands(evals, logs, timeout_s=eval_left - 5, check=False)
