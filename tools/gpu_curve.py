@@ -169,8 +169,9 @@ def _summary(
         f"{facts.get('eval_minutes', 0.0):.1f} min. The params of each run: "
         "`<out>/<run>/params.yaml` (the paper profile plus the variant).",
         "",
-        "| run | training exit | epochs done | iterations | s / iteration (with validation) | best val AbsRel "
-        "(epoch) | layout prior | best val ATE (epoch) | constant velocity ATE |",
+        "| run | training exit | epochs done | iterations | s / iteration (with validation) "
+        "| best val AbsRel (epoch) | layout prior | best val ATE (epoch) "
+        "| constant velocity ATE |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     detail = []
