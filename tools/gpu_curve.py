@@ -15,7 +15,8 @@ makes it a one-minute dry run (tests/test_pipeline_e2e.py runs it so).
    iterations each, 100 by default where the paper profile makes one pass, 362 indoors: the
    curve's points; an epoch that overruns is killed a grace later). A run is
    ``VARIANT:SCENE``; the variants are ``profiles/paper.yaml`` plus :data:`VARIANTS` (e.g.
-   ``none``: upstream's pose, the network's 6 DoF).
+   ``none``: upstream's pose, the network's 6 DoF; ``residual``: the alignment's rotation and
+   a residual the network predicts).
 3. **Curves**: per run the epoch records of its ``last.pt`` (the train stage's columns, with the
    baselines computed on the same validation frames), as ``curves.tsv`` (one ``run`` column
    more) and the train stage's figure ``curves_<run>.png``.
@@ -66,7 +67,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "none": {"model": {"pose_prior": "none"}},  # upstream: the pose network's own 6 DoF
     "residual": {"model": {"pose_prior": "rotation_alignment"}},  # alignment + a residual
 }
-DEFAULT_RUNS = ("paper:indoor", "paper:outdoor", "none:indoor")
+# residual, not none, by default: at 8 x 80 iterations indoors `none` learned neither depth nor
+# rotation (best val AbsRel 0.3214 at 64x80 and 0.3253 at 128x160, the constant's 0.3261; RE
+# 0.030-0.032, the static camera's 0.0330; session 15, docs/training.md), so a short GPU run of
+# it would most likely show that again; the residual rotation learns depth as the default does
+DEFAULT_RUNS = ("paper:indoor", "paper:outdoor", "residual:indoor")
 EXIT_TIME_LIMIT = 75  # pipeline/train.py --time-limit
 BUNDLE_MAX_FILES = 8
 # the validation columns of summary.md: (epoch record key, header)
