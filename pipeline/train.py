@@ -32,9 +32,6 @@ from thermodepth.stage import run_stage
 from thermodepth.training import distributed
 from thermodepth.training.loop import TimeLimitReached, TrainPaths, train
 
-# EX_TEMPFAIL (sysexits.h): stopped at --time-limit, resumable; what schedulers requeue on
-EXIT_TIME_LIMIT = 75
-
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -54,7 +51,8 @@ def main() -> None:
         default=None,
         metavar="MINUTES",
         help="stop after the last whole epoch that fits in this many minutes, keep last.pt and "
-        f"exit {EXIT_TIME_LIMIT} (run again to resume; e.g. a cluster's wall-time limit)",
+        f"exit {TimeLimitReached.exit_code} (run again to resume; e.g. a cluster's wall-time "
+        "limit)",
     )
     parser.add_argument(
         "--keep-complete",
@@ -98,7 +96,7 @@ def main() -> None:
             # not a failure of the input, and no output written: DVC sees a non-zero exit
             if distributed.env_rank() == 0:
                 print(stopped, file=sys.stderr)
-            sys.exit(EXIT_TIME_LIMIT)
+            sys.exit(TimeLimitReached.exit_code)
 
 
 if __name__ == "__main__":

@@ -56,6 +56,7 @@ from thermodepth.report import write_report
 from thermodepth.runs import RunPaths, map_command, run_commands, step_command
 from thermodepth.stage import StageError, run_stage
 from thermodepth.training.figures import save_training_curves, write_training_curves_tsv
+from thermodepth.training.loop import TimeLimitReached
 from thermodepth.training.resume import read_epoch_times
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +73,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
 # 0.030-0.032, the static camera's 0.0330; session 15, docs/training.md), so a short GPU run of
 # it would most likely show that again; the residual rotation learns depth as the default does
 DEFAULT_RUNS = ("paper:indoor", "paper:outdoor", "residual:indoor")
-EXIT_TIME_LIMIT = 75  # pipeline/train.py --time-limit
+# the exit codes of a training that leaves a curve: finished, or stopped at --time-limit
+TRAINED = (0, TimeLimitReached.exit_code)
 BUNDLE_MAX_FILES = 8
 # the validation columns of summary.md: (epoch record key, header)
 CURVE_COLUMNS = (
@@ -127,7 +129,10 @@ def _prepare_data(params_file: Path, data: Path, scenes: list[str], logs: Path) 
         run_commands(todo, logs)
 
 
-def _curve(checkpoint_dir: Path) -> tuple[list[dict[str, float]], list[float], Any, int]:
+Curve = tuple[list[dict[str, float]], list[float], Any, int]
+
+
+def _curve(checkpoint_dir: Path) -> Curve:
     """Epoch records, epoch wall seconds, per-iteration losses and global step of ``last.pt``."""
     last = checkpoint_path(checkpoint_dir, "last")
     if not last.is_file():
@@ -146,10 +151,7 @@ def _infer_command(
     sequence's raw frames (the smoke of the inference path on the device; issue 15)."""
     for (variant, scene), paths in run_paths.items():
         best = checkpoint_path(paths.out / "checkpoints" / scene, "best_depth")
-        if (
-            codes.get(f"train_{run_name(variant, scene)}") in (0, EXIT_TIME_LIMIT)
-            and best.is_file()
-        ):
+        if codes.get(f"train_{run_name(variant, scene)}") in TRAINED and best.is_file():
             frames = (
                 paths.processed / read_split(paths.processed, "val", scene)[0] / PROC_THERMAL_DIR
             )
@@ -163,8 +165,9 @@ def _fmt(value: Any) -> str:
 
 
 def _summary(
-    runs: list[tuple[str, str]], out: Path, codes: dict[str, int], facts: dict[str, Any]
+    curves: dict[str, Curve], out: Path, codes: dict[str, int], facts: dict[str, Any]
 ) -> str:
+    """summary.md from each run's curve (by run name), the exit codes and the facts."""
     lines = [
         "# The paper profile on a GPU, synthetic default (tools/gpu_curve.py)",
         "",
@@ -180,11 +183,11 @@ def _summary(
         "|---|---|---|---|---|---|---|---|---|",
     ]
     detail = []
-    for variant, scene in runs:
-        name = run_name(variant, scene)
-        epochs, seconds, _, steps = _curve(out / name / "checkpoints" / scene)
+    for name, (epochs, seconds, _, steps) in curves.items():
         code = codes.get(f"train_{name}")
-        exit_text = {0: "finished", EXIT_TIME_LIMIT: "time limit"}.get(code, f"failed ({code})")
+        exit_text = {0: "finished", TimeLimitReached.exit_code: "time limit"}.get(
+            code, f"failed ({code})"
+        )
         if not epochs:
             lines.append(f"| {name} | {exit_text} | 0 | {steps} | – | – | – | – | – |")
             continue
@@ -324,18 +327,22 @@ def main() -> None:
         # epochs before it still give the curve (last.pt is written atomically)
         grace = min(45.0, 10.0 * train_limit)
         codes |= run_commands(
-            trains, logs, ok_codes=(0, EXIT_TIME_LIMIT), timeout_s=60 * train_limit + grace,
+            trains, logs, ok_codes=TRAINED, timeout_s=60 * train_limit + grace,
             check=False,
         )  # fmt: skip
 
         rows = []
+        curves = {  # each last.pt read once (about 100 MB at 256x320)
+            run_name(v, s): _curve(paths.out / "checkpoints" / s)
+            for (v, s), paths in run_paths.items()
+        }
         for (variant, scene), paths in run_paths.items():
             name = run_name(variant, scene)
-            epochs, seconds, step_loss, _ = _curve(paths.out / "checkpoints" / scene)
+            epochs, seconds, step_loss, _ = curves[name]
             if not epochs:
                 continue
-            curves = write_training_curves_tsv(epochs, seconds, paths.out / "curves.tsv")
-            head, *body = curves.read_text().splitlines()
+            tsv = write_training_curves_tsv(epochs, seconds, paths.out / "curves.tsv")
+            head, *body = tsv.read_text().splitlines()
             rows += ([] if rows else [f"run\t{head}"]) + [f"{name}\t{line}" for line in body]
             if step_loss is not None:
                 save_training_curves(epochs, step_loss.numpy(), out / f"curves_{name}.png",
@@ -347,7 +354,7 @@ def main() -> None:
         evals = {}
         for (variant, scene), paths in run_paths.items():
             name = run_name(variant, scene)
-            if codes.get(f"train_{name}") in (0, EXIT_TIME_LIMIT):
+            if codes.get(f"train_{name}") in TRAINED:
                 evals[f"depth_{name}"] = step_command("depth", scene, paths)
                 evals[f"pose_{name}"] = step_command("pose", scene, paths)
         infer = _infer_command(run_paths, codes, out / "infer")
@@ -360,8 +367,8 @@ def main() -> None:
         reports = []
         for (variant, scene), paths in run_paths.items():
             name = run_name(variant, scene)
-            found = [*(paths.out / "metrics").glob("depth_*.json")]
-            if found or any((paths.out / "metrics").glob("pose_*.json")):
+            metrics = paths.out / "metrics"
+            if any(metrics.glob("depth_*.json")) or any(metrics.glob("pose_*.json")):
                 title, source = f"Test split: {name}", f"tools/gpu_curve.py, `{paths.params_file}`"
                 report = write_report(
                     paths.out / "metrics", paths.out / "results.md", title=title, source=source
@@ -372,13 +379,13 @@ def main() -> None:
         facts["exit_codes"] = codes
         facts["commands"] = {k: " ".join(v[1:]) for k, v in {**trains, **evals}.items()}
         write_json(out / "env.json", facts)
-        write_text(out / "summary.md", _summary(runs, out, codes, facts))
+        write_text(out / "summary.md", _summary(curves, out, codes, facts))
         print((out / "summary.md").read_text())
     finally:
         if args.bundle is not None:
             copied = _bundle(out, args.bundle, runs)
             print(f"gpu_curve: {len(copied)} files in {args.bundle}")
-    failed = [k for k, c in codes.items() if c not in (0, EXIT_TIME_LIMIT)]
+    failed = [k for k, c in codes.items() if c not in TRAINED]
     if failed:
         raise StageError(f"{', '.join(failed)} failed or were cut off; see {logs}")
 

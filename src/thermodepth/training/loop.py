@@ -91,8 +91,12 @@ class TimeLimitReached(tracking.Interrupted):
     """Training stopped at its time limit (``train(time_limit_s=...)``) after a whole epoch.
 
     ``last.pt`` holds that epoch; nothing final (metrics, curves, figure) was written, and the
-    same call without the limit (or with a new one) resumes from it.
+    same call without the limit (or with a new one) resumes from it. ``pipeline/train.py`` exits
+    with :attr:`exit_code`.
     """
+
+    # EX_TEMPFAIL (sysexits.h): stopped, resumable; what schedulers requeue on
+    exit_code = 75
 
     def __init__(self, scene: str, epoch: int, epochs: int, elapsed_s: float, limit_s: float):
         self.epoch, self.epochs, self.elapsed_s = epoch, epochs, elapsed_s
