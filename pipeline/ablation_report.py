@@ -37,7 +37,7 @@ def main() -> None:
         problem = f"cannot read the mapping analysis ({err})"
         raise StageError(f"{args.mapping_analysis}: {problem}") from None
     source = (
-        f"Written by the `ablation_report` stage (`pipeline/ablation_report.py {args.grid}`) from "
+        "Written by the `ablation_report` stage (`dvc repro ablation_report`) from "
         f"`{args.gathered}`, which `python tools/ablation.py {args.grid}` gathers from its runs; "
         "do not edit by hand."
     )

@@ -170,7 +170,12 @@ def test_run_profile_trains_and_reports_beside_the_pipeline(project: Path) -> No
         assert (run / "figures" / f"trajectory_{scene}.png").stat().st_size > 0
     text = results.read_text()
     assert text.startswith("# Results: `seed1.yaml`")
-    assert "(../runs/seed1/figures/depth_indoor.png)" in text  # links relative to the markdown
+    # the exact command in the header; tables outside the run name its (uncommitted) figures
+    assert (
+        f"Written by `python tools/run_profile.py seed1.yaml --out runs/seed1 --results {results}"
+        " --parallel` from `runs/seed1/metrics/*.json`"
+    ) in text
+    assert "- `runs/seed1/figures/depth_indoor.png`" in text and "](../runs" not in text
     assert "## Pose (Table II layout)" in text
     assert _changed_stages(project) == set()  # the workspace's DVC outputs are untouched
     # the same command again: the finished trainings are kept (nothing moved aside or

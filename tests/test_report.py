@@ -133,6 +133,12 @@ def test_write_report_writes_what_render_report_renders(tmp_path: Path) -> None:
     assert "## See also" not in out.read_text()
     linked = write_report(tmp_path / "metrics", tmp_path / "r.md", see_also=("[a](a.md)",))
     assert linked.read_text().endswith("## See also\n\n- [a](a.md)\n")
+    listed = render_report(tmp_path / "metrics", figures_dir="runs/x/f", embed_figures=False)
+    assert "![" not in listed
+    assert listed.endswith(
+        "## Figures\n\nWritten by the same command (not committed):\n\n"
+        "- `runs/x/f/depth_indoor.png`\n- `runs/x/f/trajectory_indoor.png`\n"
+    )
 
 
 def test_report_without_metrics_is_an_error(tmp_path: Path) -> None:

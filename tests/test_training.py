@@ -700,7 +700,8 @@ def test_resume_after_stop_equals_uninterrupted(
     assert load_checkpoint(paths.checkpoint_dir / "last.pt")["epoch"] == 1
     assert not paths.metrics_path.exists()
     result = train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False)
-    assert "resuming from" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "resuming from" in printed and "was trained on" not in printed  # same device type
     _assert_same_run(reference[0].checkpoint_dir, paths.checkpoint_dir)
     assert result == reference[1]
     _assert_same_bytes(reference[0].checkpoint_dir, paths.checkpoint_dir)
@@ -716,6 +717,33 @@ def test_resume_after_stop_equals_uninterrupted(
     assert again == reference[1] and json.loads(paths.metrics_path.read_text()) == again
     assert (paths.checkpoint_dir / "last.pt").read_bytes() == last
     assert not previous_dir(paths.checkpoint_dir).exists()
+
+
+@pytest.mark.slow
+def test_resume_on_another_device_type_is_noted_and_recorded(
+    tmp_path: Path,
+    data: tuple[Path, Path],
+    tiny_params: Params,
+    reference: tuple,
+    no_tracking: None,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # An uninterrupted CPU run says so in every checkpoint.
+    for name in ("last", "best_depth", "best_pose"):
+        assert load_checkpoint(reference[0].checkpoint_dir / f"{name}.pt")["devices"] == ["cpu"]
+    paths = _paths(data, tmp_path)
+    train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False, stop_after_epoch=1)
+    capsys.readouterr()
+    # As if epoch 1 had run on a GPU: resuming it here must say that the run now mixes devices.
+    last = paths.checkpoint_dir / "last.pt"
+    state = torch.load(last, map_location="cpu", weights_only=True)
+    state["devices"] = ["cuda"]
+    torch.save(state, last)
+    train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False)
+    out = capsys.readouterr().out
+    assert "resuming from" in out
+    assert f"note: {last} was trained on cuda; its remaining epochs run on cpu" in out
+    assert load_checkpoint(last)["devices"] == ["cpu", "cuda"]
 
 
 def _sha256(path: Path) -> str:

@@ -110,18 +110,42 @@ def main() -> None:
         run_commands(stage("depth", s), out / "logs", env)
         run_commands(stage("pose", s), out / "logs", env)
     results = args.results or out / "results.md"
-    figures_link = os.path.relpath(figures, results.parent)
+    # The tables beside the run link its figures; tables written elsewhere (a committed
+    # docs/results_cpu_long.md) name them instead: runs/ is not committed, so links would be
+    # broken in every clone until the command is run there.
+    beside = results.resolve().is_relative_to(out.resolve())
     write_report(
         out / "metrics",
         results,
         title=f"Results: `{args.profile}`",
         source=(
-            f"Written by `python tools/run_profile.py {args.profile}` from `{out}/metrics/*.json` "
+            f"Written by `{_command_line(args)}` from `{out}/metrics/*.json` "
             f"(params: `{params_file}`); do not edit by hand."
         ),
-        figures_dir=figures_link,
+        figures_dir=os.path.relpath(figures, results.parent) if beside else str(figures),
+        embed_figures=beside,
     )
     print(f"{results}: written")
+
+
+def _command_line(args: argparse.Namespace) -> str:
+    """The command that wrote the tables, with the options that were given (for their header)."""
+    parts = ["python tools/run_profile.py", str(args.profile)]
+    for flag, value, default in (
+        ("--params", args.params, Path("params.yaml")),
+        ("--data", args.data, Path("data")),
+        ("--out", args.out, None),
+        ("--results", args.results, None),
+        ("--figures", args.figures, None),
+    ):
+        if value != default:
+            parts += [flag, str(value)]
+    if args.scenes != list(SCENE_TYPES):
+        parts += ["--scenes", *args.scenes]
+    parts += [
+        flag for flag, on in (("--parallel", args.parallel), ("--retrain", args.retrain)) if on
+    ]
+    return " ".join(parts)
 
 
 if __name__ == "__main__":

@@ -8,8 +8,13 @@ A checkpoint is a plain dict written with ``torch.save`` and read with ``weights
      "rng": {"torch": ByteTensor, "numpy": {...}, "python": {...}},
      "params": config.to_dict(Params), "metrics": {...last validation...},
      "best": {"abs_rel": float, "ate": float},
-     "input_range": {...}}   # training input range (thermodepth.data.units.InputRange);
+     "input_range": {...},   # training input range (thermodepth.data.units.InputRange);
                              # written by training since the sensor-conventions work
+     "devices": ["cpu"]}     # device types the epochs ran on (training, since session 16)
+
+There is no CUDA RNG state: after the weights are initialized (on the CPU, before the move to the
+device) training draws no torch random numbers; its sample order and augmentation come from numpy
+generators seeded per (seed, epoch, sample), so a resume on any device sees the same batches.
 
 Writes are atomic (:func:`thermodepth.fileio.atomic_path`): a run killed while saving leaves the
 previous checkpoint intact, which is what makes resuming after ``kill -9`` safe.

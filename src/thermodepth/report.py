@@ -212,13 +212,16 @@ def render_report(
     source: str = "Written by the `report` stage from `metrics/*.json`; do not edit by hand.",
     figures_dir: str = "figures",
     see_also: tuple[str, ...] = (),
+    embed_figures: bool = True,
 ) -> str:
     """Markdown of Tables I and II from ``<metrics_dir>/depth_*.json`` and ``pose_*.json``.
 
     ``title``, ``source`` (the line under the title) and ``figures_dir`` (figure links, relative
     to the markdown file) default to the ``report`` stage's ``docs/results.md``; other runs of the
     same tables (``tools/run_profile.py``) name their own. ``see_also``: Markdown lines of a
-    closing "See also" list (the report stage links the ablation report).
+    closing "See also" list (the report stage links the ablation report). ``embed_figures``
+    False: the figures are listed as paths under ``figures_dir`` instead of shown (for tables
+    committed apart from figures that are not).
     """
     metrics_dir = Path(metrics_dir)
     depth = _read_metrics(metrics_dir, "depth")
@@ -277,7 +280,11 @@ def render_report(
     figures = [f"depth_{d['scene']}.png" for d in depth] + [
         f"trajectory_{d['scene']}.png" for d in pose
     ]
-    lines += ["## Figures", ""] + [f"![{f}]({figures_dir}/{f})" for f in figures]
+    if embed_figures:
+        lines += ["## Figures", ""] + [f"![{f}]({figures_dir}/{f})" for f in figures]
+    else:
+        lines += ["## Figures", "", "Written by the same command (not committed):", ""]
+        lines += [f"- `{figures_dir}/{f}`" for f in figures]
     if see_also:
         lines += ["", "## See also", ""] + [f"- {item}" for item in see_also]
     return "\n".join(lines) + "\n"
@@ -286,7 +293,8 @@ def render_report(
 def write_report(metrics_dir: str | Path, out_path: str | Path, **labels: Any) -> Path:
     """Stage ``report``: write :func:`render_report` to ``out_path`` atomically.
 
-    ``labels``: ``title``, ``source``, ``figures_dir``, ``see_also`` of :func:`render_report`.
+    ``labels``: ``title``, ``source``, ``figures_dir``, ``see_also``, ``embed_figures`` of
+    :func:`render_report`.
     """
     write_text(out_path, render_report(metrics_dir, **labels))
     return Path(out_path)

@@ -137,6 +137,11 @@ class TrainState:
     # wall seconds per epoch (curves TSV only: machine-dependent, so never in the metrics, and
     # not in last.pt either, whose bytes must not depend on the run: resume.epoch_times_path)
     epoch_seconds: list[float] = field(default_factory=list)
+    # device types ("cpu", "cuda") whose epochs are in this run, sorted; a run resumed on another
+    # device type than it started on adds in another float order (cuDNN, TF32, atomics) than
+    # one that stayed, so last.pt says so and a resume prints a note. Empty: unknown (a last.pt
+    # of an older version).
+    devices: list[str] = field(default_factory=list)
 
 
 def seed_everything(seed: int) -> None:
@@ -322,6 +327,7 @@ def _restore(
         epochs=[dict(e) for e in history.get("epochs", [])],
         step_loss=[float(x) for x in history.get("step_loss", torch.zeros(0)).tolist()],
         metrics=dict(state.get("metrics", {})),
+        devices=[str(d) for d in state.get("devices", [])],
     )
 
 
@@ -342,6 +348,7 @@ def _save_all(
     """
     extra = {
         **fingerprints,
+        "devices": list(st.devices),
         # what `infer` checks frames against (thermodepth.data.units.InputCheck)
         "input_range": input_range.to_dict(),
         "history": {
@@ -518,6 +525,12 @@ def _train(
             st.epoch_seconds = read_epoch_times(
                 paths.checkpoint_dir, sha256_file(last), st.epoch, stored
             )
+            if st.devices and device.type not in st.devices and st.epoch < tp.epochs:
+                print(
+                    f"train {scene}: note: {last} was trained on {', '.join(st.devices)}; its "
+                    f"remaining epochs run on {device.type}, so the weights will differ in "
+                    "the last digits from those of a run that stayed on one device"
+                )
     parallel = _data_parallel(model, params, ranks, device)
 
     dataset = GroupDataset.from_params(train_seqs, cache, params, scene)
@@ -588,6 +601,7 @@ def _train(
                 loader, model, optimizer, params, ranks, parallel, st, iterations, epoch, run,
                 progress,
             )  # fmt: skip
+            st.devices = sorted({*st.devices, device.type})
             val = validator.run(model)
             model.train()
             st.epoch = epoch + 1
