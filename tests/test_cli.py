@@ -262,3 +262,92 @@ def test_console_script_help_and_exit_code(checkpoint: Path, tmp_path: Path) -> 
     )
     assert proc.returncode == 1
     assert proc.stderr.strip() == f"error: {empty}: no .png frames in this folder (nor .tif/.tiff)"
+
+
+def _panning(n: int, shift: int, shape: tuple[int, int] = (48, 60)) -> np.ndarray:
+    """Frames of a camera turning about its y axis: windows of one wide textured image,
+    ``shift`` input pixels further right in each frame (a small pan is a shift)."""
+    rng = np.random.default_rng(1)
+    wide = cv2.GaussianBlur(rng.normal(0.0, 1.0, (shape[0], shape[1] + n * shift)), (0, 0), 2.0)
+    wide = 7500 + 400 * wide / wide.std()
+    frames = [wide[:, i * shift : i * shift + shape[1]] for i in range(n)]
+    return np.clip(np.stack(frames), 0, 2**14 - 1).astype(np.uint16)
+
+
+def test_infer_trajectory_streams_the_same_poses_and_sees_a_pan(
+    checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from thermodepth.cli import read_intrinsics
+    from thermodepth.predict import chain_relative_poses, consecutive_relative_poses
+
+    frames = _panning(7, 2)
+    np.save(tmp_path / "pan.npy", frames)
+    fx, fy, cx, cy = 50.0, 50.0, 29.5, 23.5  # at the input's 48 x 60
+    code, out, err = _run(
+        capsys,
+        *("--checkpoint", checkpoint, "--input", tmp_path / "pan.npy"),
+        *("--output", tmp_path / "o", "--device", "cpu", "--batch-size", "3", "--no-png"),
+        *("--trajectory", "--intrinsics", fx, fy, cx, cy),
+    )
+    assert code == 0, err
+    assert "trajectory of 6 steps (trajectory.txt)" in out
+    relative = np.load(tmp_path / "o" / "relative_poses.npy", allow_pickle=False)
+    assert relative.shape == (6, 4, 4) and relative.dtype == np.float64
+    # batches of 3 frames give every consecutive pair once: the same poses as the whole stack
+    model, params = load_model(checkpoint, torch.device("cpu"))
+    K = read_intrinsics([str(v) for v in (fx, fy, cx, cy)])
+    whole = consecutive_relative_poses(model, frames, params, batch_size=6, K=K)
+    np.testing.assert_allclose(relative, whole, atol=1e-6)
+    # KITTI rows of first_T_i: the identity first, then the chained relative poses
+    rows = np.loadtxt(tmp_path / "o" / "trajectory.txt")
+    assert rows.shape == (7, 12)
+    np.testing.assert_allclose(rows[0].reshape(3, 4), np.eye(4)[:3], atol=1e-12)
+    np.testing.assert_allclose(
+        rows.reshape(7, 3, 4), chain_relative_poses(relative)[:, :3], rtol=1e-8, atol=1e-12
+    )
+    assert (tmp_path / "o" / "trajectory.png").stat().st_size > 0
+    # the rotation (image alignment, with K scaled from the input to the network's size): a
+    # 2-pixel pan at fx 50 is a turn of about 0.04 rad about the camera's y axis, every step
+    angles = np.arccos(np.clip((np.trace(relative[:, :3, :3], axis1=1, axis2=2) - 1) / 2, -1, 1))
+    np.testing.assert_allclose(angles, 2 / fx, rtol=0.15)
+    about_y = np.abs(relative[:, 0, 2] - relative[:, 2, 0])  # 2 sin θ for a turn about y alone
+    assert np.all(about_y > 0.9 * 2 * np.sin(angles))
+    # a 3x3 K file is the same camera
+    (tmp_path / "K.txt").write_text(f"{fx} 0 {cx}\n0 {fy} {cy}\n0 0 1\n")
+    np.testing.assert_array_equal(read_intrinsics([str(tmp_path / "K.txt")]), K)
+
+
+def test_infer_trajectory_refuses_what_it_cannot_do(
+    checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    np.save(tmp_path / "two.npy", _frames(2))
+    np.save(tmp_path / "one.npy", _frames(1))
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    cv2.imwrite(str(mixed / "000001.png"), _frames(1)[0])
+    cv2.imwrite(str(mixed / "000002.png"), _frames(1, (40, 60))[0])
+    (tmp_path / "K4.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 1 0\n")
+    k = ("--intrinsics", "50", "50", "30", "24")
+    cases = {
+        "no intrinsics": ("two.npy", (), "needs the camera's --intrinsics"),
+        "onnx engine": ("two.npy", ("--engine", "onnx", *k), "needs --engine torch"),
+        "one frame": ("one.npy", k, "one frame; --trajectory needs at least 2"),
+        "two sizes": ("mixed", k, "(frame 000002): 40x60 where the frames before are 48x60"),
+        "three numbers": ("two.npy", ("--intrinsics", "50", "50", "30"), "FX FY CX CY"),
+        "not numbers": ("two.npy", ("--intrinsics", "a", "b", "c", "d"), "not numbers"),
+        "negative focal": ("two.npy", ("--intrinsics", "-5", "50", "30", "24"), "positive"),
+        "not a K file": ("two.npy", ("--intrinsics", str(tmp_path / "K4.txt")), "3x3"),
+        "missing K file": ("two.npy", ("--intrinsics", str(tmp_path / "no.txt")), "no.txt"),
+    }
+    for name, (source, extra, fragment) in cases.items():
+        out_dir = tmp_path / f"out_{name.replace(' ', '_')}"
+        code, _, err = _run(
+            capsys,
+            *("--checkpoint", checkpoint, "--input", tmp_path / source, "--output", out_dir),
+            *("--device", "cpu", "--no-png", "--trajectory", *extra),
+        )
+        # one error line, the last (a frame of another size is found while the bar runs)
+        lines = [line for line in err.strip().splitlines() if "infer (torch)" not in line]
+        assert code == 1 and len(lines) == 1, f"{name}: {err!r}"
+        assert lines[0].startswith("error: ") and fragment in lines[0], f"{name}: {lines[0]}"
+        assert not out_dir.exists() or not any(out_dir.iterdir()), name  # nothing half-written

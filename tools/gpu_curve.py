@@ -185,9 +185,8 @@ def _summary(
     detail = []
     for name, (epochs, seconds, _, steps) in curves.items():
         code = codes.get(f"train_{name}")
-        exit_text = {0: "finished", TimeLimitReached.exit_code: "time limit"}.get(
-            code, f"failed ({code})"
-        )
+        known = {0: "finished", TimeLimitReached.exit_code: "time limit"}
+        exit_text = "not run" if code is None else known.get(code, f"failed ({code})")
         if not epochs:
             lines.append(f"| {name} | {exit_text} | 0 | {steps} | – | – | – | – | – |")
             continue
@@ -331,7 +330,7 @@ def main() -> None:
             check=False,
         )  # fmt: skip
 
-        rows = []
+        rows: list[str] = []
         curves = {  # each last.pt read once (about 100 MB at 256x320)
             run_name(v, s): _curve(paths.out / "checkpoints" / s)
             for (v, s), paths in run_paths.items()

@@ -7,6 +7,11 @@ and writes, per frame, ``<stem>.npy`` (float32 ``[H, W]`` depth at the
 input's resolution, or the model's with ``--resolution model``) and ``<stem>.png`` (the mapped
 thermal input beside the magma-coloured depth); ``--engine onnx`` runs it with ONNX Runtime.
 
+With ``--trajectory`` it also writes the camera's ego-motion: ``relative_poses.npy`` (float64
+``[N−1, 4, 4]``, ``(i+1)_T_i``), ``trajectory.txt`` (KITTI odometry format: one line of the 12
+numbers of ``first_T_i``'s top 3×4 rows per frame) and ``trajectory.png`` (top-down); a pose
+prior other than ``none`` needs the camera's ``--intrinsics``.
+
 ``thermodepth export --checkpoint CKPT --format onnx --output FILE`` writes the depth network as
 one ONNX file (raw uint16 frames in, depth out; :mod:`thermodepth.export`).
 
@@ -32,12 +37,21 @@ import numpy as np
 if TYPE_CHECKING:  # cv2 is imported where a video is opened (`thermodepth --help` stays fast)
     import cv2
 
+    from thermodepth.models import DepthPoseNet
+    from thermodepth.params import Params
+
 VIDEO_SUFFIXES = (".mkv", ".avi", ".mp4", ".mov", ".webm")
 TIFF_SUFFIXES = (".tif", ".tiff")
 # Frame dtypes a source may deliver: raw 16-bit values, or float temperatures (--input-units).
 FRAME_DTYPES = (np.uint16, np.float32, np.float64)
 INFER_WRITER = "infer"  # the marker atomic_dir leaves in --output (thermodepth.fileio)
 VIDEO_NAME = "side_by_side.mp4"  # --video: written into DIR
+# --trajectory: written into DIR
+RELATIVE_POSES_NAME, TRAJECTORY_NAME, TRAJECTORY_FIGURE = (
+    "relative_poses.npy",
+    "trajectory.txt",
+    "trajectory.png",
+)
 DEFAULT_FPS = 10.0  # frame rate of the MP4 when the input is not a video with a known rate
 
 INFER_DESCRIPTION = """\
@@ -70,6 +84,14 @@ Frames are streamed: memory does not grow with the length of the input.
 
 --engine onnx runs the network with ONNX Runtime on the CPU; CKPT may then be a .pt
 checkpoint (exported in memory) or a file written by `thermodepth export`.
+
+--trajectory adds the ego-motion between consecutive frames (the pose network, with the
+checkpoint's model.pose_prior; --engine torch, frames of one size): relative_poses.npy
+(float64 [N-1, 4, 4], frame i+1 from frame i), trajectory.txt (KITTI odometry format, the 12
+numbers of each frame's 3x4 pose in the first camera's frame) and trajectory.png (top-down).
+Its translation has the depth's arbitrary scale. A checkpoint whose rotation comes from image
+alignment (model.pose_prior other than none, the default) needs the camera's intrinsics at the
+input's resolution: --intrinsics FX FY CX CY (pixels), or a text file with the 3x3 K.
 
 DIR is written atomically and replaced whole: it must be new, empty, or an earlier output of
 this command, and it may not be or lie inside INPUT.
@@ -216,6 +238,9 @@ class InferOptions:
     video: bool = False  # one side-by-side MP4 of all frames (VIDEO_NAME)
     # what the input's values are (thermodepth.data.units.FRAME_UNITS); None: the checkpoint's
     input_units: str | None = None
+    trajectory: bool = False  # also the ego-motion (RELATIVE_POSES_NAME, TRAJECTORY_NAME, ...)
+    # float [3, 3] intrinsics at the input frames' resolution (--intrinsics); None: not given
+    intrinsics: np.ndarray | None = None
 
 
 @dataclass
@@ -227,6 +252,7 @@ class InferSummary:
     seconds: float = 0.0
     engine_seconds: float = 0.0
     out_of_range: int = 0  # frames whose level lies outside the training input range
+    steps: int = 0  # relative poses written (--trajectory)
 
     def line(self, output: Path, engine: str) -> str:
         """The summary line ``infer`` prints."""
@@ -237,6 +263,8 @@ class InferSummary:
             f"{output}: depth for {self.frames} frames at {h}x{w} ({engine} engine): "
             f"{fps:.1f} frames/s end to end, {net:.1f} frames/s depth alone"
         )
+        if self.steps:
+            line += f"; trajectory of {self.steps} steps ({TRAJECTORY_NAME})"
         if self.out_of_range:
             line += f"; {self.out_of_range} frames outside the training input range (see warning)"
         return line
@@ -266,6 +294,87 @@ class _VideoOut:
             self._writer.release()
 
 
+class _Trajectory:
+    """``--trajectory``: relative poses of consecutive frames, one batch at a time (the last
+    frame of a batch pairs with the first of the next, so streaming gives every pair once)."""
+
+    def __init__(self, model: DepthPoseNet, params: Params, K: np.ndarray | None, where: str):
+        self.model, self.params, self.K, self.where = model, params, K, where
+        self.previous: np.ndarray | None = None  # the last frame of the batch before
+        self.relative: list[np.ndarray] = []  # float64 [n, 4, 4] per batch
+
+    def add(self, batch: list[tuple[str, np.ndarray]]) -> None:
+        """Poses of the pairs that end in ``batch`` (``(stem, raw uint16 [H, W])`` in order)."""
+        from thermodepth.predict import consecutive_relative_poses
+
+        raws = [raw for _, raw in batch]
+        size = (self.previous if self.previous is not None else raws[0]).shape
+        for stem, raw in batch:
+            if raw.shape != size:
+                raise ValueError(
+                    f"{self.where} (frame {stem}): {raw.shape[0]}x{raw.shape[1]} where the frames "
+                    f"before are {size[0]}x{size[1]}; --trajectory needs frames of one size"
+                )
+        stack = ([] if self.previous is None else [self.previous]) + raws
+        if len(stack) >= 2:
+            rel = consecutive_relative_poses(
+                self.model, np.stack(stack), self.params, batch_size=len(stack) - 1, K=self.K
+            )
+            if not np.isfinite(rel).all():
+                raise ValueError(f"{self.where}: the pose network gave non-finite poses")
+            self.relative.append(rel)
+        self.previous = raws[-1]
+
+    def write(self, out: Path) -> int:
+        """Write the three trajectory files into ``out``; returns the number of steps."""
+        from thermodepth.predict import chain_relative_poses
+        from thermodepth.viz import TrajectoryPanel, save_trajectory_figure
+
+        if not self.relative:
+            raise ValueError(f"{self.where}: one frame; --trajectory needs at least 2")
+        relative = np.concatenate(self.relative)
+        with (out / RELATIVE_POSES_NAME).open("wb") as fh:
+            np.save(fh, relative)
+        poses = chain_relative_poses(relative)  # first_T_i, [N, 4, 4]
+        np.savetxt(out / TRAJECTORY_NAME, poses[:, :3, :].reshape(len(poses), 12), fmt="%.9e")
+        panel = TrajectoryPanel(f"{len(poses)} frames", None, {"pose network": poses[:, :3, 3]})
+        title = f"{self.where}: camera path (top-down, first camera's frame; depth's scale)"
+        save_trajectory_figure([panel], out / TRAJECTORY_FIGURE, title)
+        return len(relative)
+
+
+def read_intrinsics(values: Sequence[str]) -> np.ndarray:
+    """``--intrinsics``: ``FX FY CX CY`` (pixels) or the path of a text file with the 3×3 K.
+
+    Returns:
+        float64 ``[3, 3]``.
+
+    Raises:
+        ValueError: not 4 numbers or one readable 3×3 file, or not a pinhole K (fx, fy > 0).
+    """
+    if len(values) == 1:
+        path = Path(values[0])
+        try:
+            K = np.loadtxt(path, dtype=np.float64, ndmin=2)
+        except (OSError, ValueError) as err:
+            raise ValueError(f"{path}: cannot read intrinsics ({err})") from None
+        if K.shape != (3, 3) or not np.allclose(K[2], (0.0, 0.0, 1.0)):
+            raise ValueError(f"{path}: expected a 3x3 camera matrix K, last row 0 0 1")
+        where = str(path)
+    elif len(values) == 4:
+        try:
+            fx, fy, cx, cy = (float(v) for v in values)
+        except ValueError:
+            raise ValueError(f"--intrinsics: not numbers: {' '.join(values)}") from None
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        where = "--intrinsics"
+    else:
+        raise ValueError("--intrinsics takes FX FY CX CY (pixels) or one file with the 3x3 K")
+    if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"{where}: focal lengths must be positive and every entry finite")
+    return K
+
+
 def run_infer(
     checkpoint: Path, source: FrameSource, output: Path, options: InferOptions
 ) -> InferSummary:
@@ -284,7 +393,7 @@ def run_infer(
 
     from thermodepth.data.preprocess import resize_thermal
     from thermodepth.data.units import FRAME_UNITS, InputCheck
-    from thermodepth.engines import open_engine
+    from thermodepth.engines import TorchEngine, open_engine
     from thermodepth.fileio import atomic_dir, check_disjoint, check_replaceable
     from thermodepth.mapping import apply_method
     from thermodepth.metrics import resize_depth
@@ -294,8 +403,24 @@ def run_infer(
     check_replaceable(output, INFER_WRITER)
     if options.input_units is not None and options.input_units not in FRAME_UNITS:
         raise ValueError(f"--input-units must be one of {', '.join(FRAME_UNITS)}")
+    if options.trajectory and options.engine != "torch":
+        raise ValueError(
+            "--trajectory needs --engine torch: the ONNX export holds the depth network only"
+        )
     engine = open_engine(options.engine, checkpoint, options.device, options.threads)
     model_params = engine.params.model
+    trajectory = None
+    if options.trajectory:
+        if model_params.pose_prior != "none" and options.intrinsics is None:
+            raise ValueError(
+                f"{checkpoint}: its rotation comes from image alignment (model.pose_prior: "
+                f"{model_params.pose_prior}), so --trajectory needs the camera's --intrinsics "
+                "FX FY CX CY at the input's resolution (or a file with the 3x3 K)"
+            )
+        if source.count < 2 and source.kind != "video":  # a video's count is the header's
+            raise ValueError(f"{source.path}: one frame; --trajectory needs at least 2")
+        assert isinstance(engine, TorchEngine)  # the engine check above
+        trajectory = _Trajectory(engine.model, engine.params, options.intrinsics, str(source.path))
     check = InputCheck(
         model_params.input_units,
         model_params.input_normalization,
@@ -319,6 +444,8 @@ def run_infer(
         tick = time.perf_counter()
         depths = engine.predict(frames)
         summary.engine_seconds += time.perf_counter() - tick
+        if trajectory is not None:
+            trajectory.add(batch)  # at the input's resolution: K is the input's
         for (stem, raw), depth in zip(batch, depths, strict=True):
             if not np.isfinite(depth).all():
                 raise ValueError(
@@ -365,6 +492,8 @@ def run_infer(
                 flush(batch, tmp, video)
                 summary.frames += len(batch)
                 bar.update(len(batch))
+            if trajectory is not None:
+                summary.steps = trajectory.write(tmp)
         finally:
             if video is not None:
                 video.close()
@@ -437,6 +566,19 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     infer.add_argument("--no-png", action="store_true", help="skip the per-frame PNGs")
     infer.add_argument(
+        "--trajectory",
+        action="store_true",
+        help=f"also the ego-motion: {RELATIVE_POSES_NAME}, {TRAJECTORY_NAME}, {TRAJECTORY_FIGURE}",
+    )
+    infer.add_argument(
+        "--intrinsics",
+        nargs="+",
+        metavar="K",
+        default=None,
+        help="camera intrinsics at the input's resolution for --trajectory: FX FY CX CY "
+        "(pixels) or a text file with the 3x3 K",
+    )
+    infer.add_argument(
         "--scene",
         choices=("indoor", "outdoor"),
         default="indoor",
@@ -475,6 +617,7 @@ def _infer(args: argparse.Namespace) -> str:
         raise ValueError(f"--threads must be >= 0, got {args.threads}")
     if not args.checkpoint.is_file():
         raise ValueError(f"{args.checkpoint}: checkpoint not found")
+    intrinsics = None if args.intrinsics is None else read_intrinsics(args.intrinsics)
     source = open_source(args.input)
     options = InferOptions(
         engine=args.engine,
@@ -486,6 +629,8 @@ def _infer(args: argparse.Namespace) -> str:
         png=not args.no_png,
         video=args.video,
         input_units=args.input_units,
+        trajectory=args.trajectory,
+        intrinsics=intrinsics,
     )
     summary = run_infer(args.checkpoint, source, args.output, options)
     return summary.line(args.output, args.engine)

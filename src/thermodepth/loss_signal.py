@@ -31,7 +31,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -40,7 +40,7 @@ from thermodepth.data.processed import ProcessedSequence
 from thermodepth.geometry import mat2pose_vec
 from thermodepth.losses import loss_image, pair_losses
 from thermodepth.mapcache import MappingCache
-from thermodepth.mapping import METHODS, GroupMapping
+from thermodepth.mapping import METHODS, GroupMapping, MappingMethod
 from thermodepth.measured_groups import measured_groups, median_scaled_frames
 from thermodepth.params import Params
 from thermodepth.training.dataset import GroupDataset
@@ -253,7 +253,9 @@ def measure_loss_signal(
         raise ValueError(f"need 0 < turn_deg < 90, got {turn_deg}")
     valid_range = (params.eval.min_depth, params.eval.max_depth[scene])
     mappers = {
-        m: GroupMapping.from_params(dataclasses.replace(params.mapping, method=m), scene)
+        m: GroupMapping.from_params(
+            dataclasses.replace(params.mapping, method=cast(MappingMethod, m)), scene
+        )
         for m in methods
     }
     datasets = {

@@ -53,6 +53,7 @@ from thermodepth.losses import loss_image, pair_losses
 from thermodepth.mapcache import MappingCache
 from thermodepth.measured_groups import measured_groups, median_scaled_frames
 from thermodepth.metrics import mean_rigid_motion
+from thermodepth.models import DepthPoseNet
 from thermodepth.params import LossParams, Params
 from thermodepth.predict import depth_from_inputs, gt_relative_poses
 from thermodepth.rotation_alignment import ALIGN_LEVELS, AlignmentLevels, estimate_rotation
@@ -258,7 +259,7 @@ def measure_pose_optimum(
     prior: np.ndarray,
     params: Params,
     scene: str,
-    model: torch.nn.Module | None = None,
+    model: DepthPoseNet | None = None,
     stride: int = 4,
 ) -> PoseOptimum:
     """The measures of the module doc over every ``stride``-th group of ``sequences``.

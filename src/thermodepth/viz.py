@@ -147,29 +147,37 @@ def save_side_by_side(mapped: np.ndarray, depth: np.ndarray, path: str | Path) -
 
 @dataclass(frozen=True)
 class TrajectoryPanel:
-    """One sequence of the trajectory figure: positions ``[N, 3]`` in the first camera's frame."""
+    """One sequence of the trajectory figure: positions ``[N, 3]`` in the first camera's frame.
+
+    ``gt`` None: no ground truth (``thermodepth infer --trajectory``); ``aligned`` then holds the
+    predictions as they are, in the network's units.
+    """
 
     name: str
-    gt: np.ndarray
+    gt: np.ndarray | None
     aligned: dict[str, np.ndarray]
 
 
 def save_trajectory_figure(panels: Sequence[TrajectoryPanel], path: str | Path, title: str) -> Path:
-    """Top-down (x–z, the first camera's right/forward axes) GT vs. aligned predictions."""
+    """Top-down (x–z, the first camera's right/forward axes) GT vs. aligned predictions (or the
+    predictions alone, panels without GT)."""
     if not panels:
         raise ValueError("save_trajectory_figure: no sequences")
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.4), squeeze=False)
     styles = {"scale": ("tab:orange", "--"), "sim3": ("tab:blue", "-")}
     for ax, panel in zip(axes[0], panels, strict=True):
-        ax.plot(panel.gt[:, 0], panel.gt[:, 2], color="black", lw=2, label="GT")
+        if panel.gt is not None:
+            ax.plot(panel.gt[:, 0], panel.gt[:, 2], color="black", lw=2, label="GT")
         for name, positions in panel.aligned.items():
             color, ls = styles.get(name, ("tab:green", ":"))
-            label = f"prediction, {name}-aligned"
+            label = f"prediction, {name}-aligned" if panel.gt is not None else name
             ax.plot(positions[:, 0], positions[:, 2], color=color, ls=ls, lw=1.5, label=label)
-        ax.plot(panel.gt[0, 0], panel.gt[0, 2], "ko", ms=4)
+        start = panel.gt if panel.gt is not None else next(iter(panel.aligned.values()))
+        ax.plot(start[0, 0], start[0, 2], "ko", ms=4)
         ax.set_title(panel.name, fontsize=9)
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("z (m)")
+        unit = "m" if panel.gt is not None else "network units"
+        ax.set_xlabel(f"x ({unit})")
+        ax.set_ylabel(f"z ({unit})")
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
