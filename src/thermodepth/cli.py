@@ -337,9 +337,9 @@ class _Trajectory:
             np.save(fh, relative)
         poses = chain_relative_poses(relative)  # first_T_i, [N, 4, 4]
         np.savetxt(out / TRAJECTORY_NAME, poses[:, :3, :].reshape(len(poses), 12), fmt="%.9e")
-        panel = TrajectoryPanel(f"{len(poses)} frames", None, {"pose network": poses[:, :3, 3]})
-        title = f"{self.where}: camera path (top-down, first camera's frame; depth's scale)"
-        save_trajectory_figure([panel], out / TRAJECTORY_FIGURE, title)
+        name = f"{'/'.join(Path(self.where).parts[-2:])}: {len(poses)} frames"
+        panel = TrajectoryPanel(name, None, {"pose network": poses[:, :3, 3]})
+        save_trajectory_figure([panel], out / TRAJECTORY_FIGURE, "camera path, top-down")
         return len(relative)
 
 

@@ -169,7 +169,9 @@ def save_trajectory_figure(panels: Sequence[TrajectoryPanel], path: str | Path, 
         if panel.gt is not None:
             ax.plot(panel.gt[:, 0], panel.gt[:, 2], color="black", lw=2, label="GT")
         for name, positions in panel.aligned.items():
-            color, ls = styles.get(name, ("tab:green", ":"))
+            color, ls = styles.get(
+                name, ("tab:green", ":") if panel.gt is not None else ("C0", "-")
+            )
             label = f"prediction, {name}-aligned" if panel.gt is not None else name
             ax.plot(positions[:, 0], positions[:, 2], color=color, ls=ls, lw=1.5, label=label)
         start = panel.gt if panel.gt is not None else next(iter(panel.aligned.values()))
