@@ -328,23 +328,25 @@ def test_infer_trajectory_refuses_what_it_cannot_do(
     cv2.imwrite(str(mixed / "000002.png"), _frames(1, (40, 60))[0])
     (tmp_path / "K4.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 1 0\n")
     k = ("--intrinsics", "50", "50", "30", "24")
+    t = "--trajectory"
     cases = {
-        "no intrinsics": ("two.npy", (), "needs the camera's --intrinsics"),
-        "onnx engine": ("two.npy", ("--engine", "onnx", *k), "needs --engine torch"),
-        "one frame": ("one.npy", k, "one frame; --trajectory needs at least 2"),
-        "two sizes": ("mixed", k, "(frame 000002): 40x60 where the frames before are 48x60"),
-        "three numbers": ("two.npy", ("--intrinsics", "50", "50", "30"), "FX FY CX CY"),
-        "not numbers": ("two.npy", ("--intrinsics", "a", "b", "c", "d"), "not numbers"),
-        "negative focal": ("two.npy", ("--intrinsics", "-5", "50", "30", "24"), "positive"),
-        "not a K file": ("two.npy", ("--intrinsics", str(tmp_path / "K4.txt")), "3x3"),
-        "missing K file": ("two.npy", ("--intrinsics", str(tmp_path / "no.txt")), "no.txt"),
+        "no intrinsics": ("two.npy", (t,), "needs the camera's --intrinsics"),
+        "onnx engine": ("two.npy", (t, "--engine", "onnx", *k), "needs --engine torch"),
+        "one frame": ("one.npy", (t, *k), "one frame; --trajectory needs at least 2"),
+        "two sizes": ("mixed", (t, *k), "(frame 000002): 40x60 where the frames before are 48x60"),
+        "three numbers": ("two.npy", (t, "--intrinsics", "50", "50", "30"), "FX FY CX CY"),
+        "not numbers": ("two.npy", (t, "--intrinsics", "a", "b", "c", "d"), "not numbers"),
+        "negative focal": ("two.npy", (t, "--intrinsics", "-5", "50", "30", "24"), "positive"),
+        "not a K file": ("two.npy", (t, "--intrinsics", str(tmp_path / "K4.txt")), "3x3"),
+        "missing K file": ("two.npy", (t, "--intrinsics", str(tmp_path / "no.txt")), "no.txt"),
+        "K, no trajectory": ("two.npy", k, "--intrinsics is used by --trajectory only"),
     }
     for name, (source, extra, fragment) in cases.items():
-        out_dir = tmp_path / f"out_{name.replace(' ', '_')}"
+        out_dir = tmp_path / f"out_{name.replace(' ', '_').replace(',', '')}"
         code, _, err = _run(
             capsys,
             *("--checkpoint", checkpoint, "--input", tmp_path / source, "--output", out_dir),
-            *("--device", "cpu", "--no-png", "--trajectory", *extra),
+            *("--device", "cpu", "--no-png", *extra),
         )
         # one error line, the last (a frame of another size is found while the bar runs)
         lines = [line for line in err.strip().splitlines() if "infer (torch)" not in line]

@@ -617,6 +617,8 @@ def _infer(args: argparse.Namespace) -> str:
         raise ValueError(f"--threads must be >= 0, got {args.threads}")
     if not args.checkpoint.is_file():
         raise ValueError(f"{args.checkpoint}: checkpoint not found")
+    if args.intrinsics is not None and not args.trajectory:
+        raise ValueError("--intrinsics is used by --trajectory only (depth needs no K)")
     intrinsics = None if args.intrinsics is None else read_intrinsics(args.intrinsics)
     source = open_source(args.input)
     options = InferOptions(
