@@ -303,7 +303,11 @@ def test_gpu_curve_dry_run_trains_evaluates_and_bundles(project: Path) -> None:
     assert rows[0].startswith("run\tepoch\t") and len(rows) == 3, rows
     assert [r.split("\t")[:2] for r in rows[1:]] == [["none_indoor", "1"], ["none_indoor", "2"]]
     assert "## Pose (Table II layout)" in (bundle / "results.md").read_text()
-    assert json.loads((bundle / "env.json").read_text())["exit_codes"]["pose_none_indoor"] == 0
+    codes = json.loads((bundle / "env.json").read_text())["exit_codes"]
+    assert codes["pose_none_indoor"] == 0 and codes["infer"] == 0, codes
+    # the inference smoke runs depth and ego-motion (--trajectory) on a validation sequence
+    assert "Inference smoke (`thermodepth infer`, device auto): exit 0;" in summary, summary
+    assert "steps (trajectory.txt)" in summary, summary
     assert _changed_stages(project) == set()  # the workspace's DVC outputs are untouched
     bad = _tool(project, "gpu_curve.py", "--out", str(out), "--runs", "paper:attic")
     assert bad.returncode == 1 and "expected VARIANT:SCENE" in bad.stderr, bad.stderr

@@ -22,8 +22,8 @@ makes it a one-minute dry run (tests/test_pipeline_e2e.py runs it so).
    more) and the train stage's figure ``curves_<run>.png``.
 4. **Test**: ``eval_depth`` and ``eval_pose`` of each run's best checkpoints while time is left
    (killed at the deadline; their outputs are atomic), tables in ``results.md``; beside them
-   ``thermodepth infer`` of the first run's depth network on a validation sequence (the
-   inference path's smoke on the device, issue 15).
+   ``thermodepth infer --trajectory`` of the first run's best depth checkpoint on a validation
+   sequence (the inference path's smoke on the device, depth and ego-motion, issue 15).
 5. ``summary.md``: per run the epochs, iterations and seconds per iteration, then the val curve
    against its baselines; ``env.json``: the machine, the versions and the commands.
 
@@ -49,7 +49,7 @@ import yaml
 
 from thermodepth.checkpoint import checkpoint_path, load_checkpoint
 from thermodepth.config import apply_overlay, load_yaml_file
-from thermodepth.data.layout import PROC_THERMAL_DIR, read_split
+from thermodepth.data.layout import PROC_CAM, PROC_THERMAL_DIR, read_split
 from thermodepth.fileio import sha256_file, write_json, write_text
 from thermodepth.params import SCENE_TYPES, params_from_dict
 from thermodepth.report import write_report
@@ -152,11 +152,13 @@ def _infer_command(
     for (variant, scene), paths in run_paths.items():
         best = checkpoint_path(paths.out / "checkpoints" / scene, "best_depth")
         if codes.get(f"train_{run_name(variant, scene)}") in TRAINED and best.is_file():
-            frames = (
-                paths.processed / read_split(paths.processed, "val", scene)[0] / PROC_THERMAL_DIR
-            )
-            return [sys.executable, "-m", "thermodepth.cli", "infer", "--checkpoint", str(best),
-                    "--input", str(frames), "--output", str(out), "--no-png"]  # fmt: skip
+            sequence = paths.processed / read_split(paths.processed, "val", scene)[0]
+            # --trajectory: the pose path on the device too (and the alignment's K scaling)
+            return [
+                sys.executable, "-m", "thermodepth.cli", "infer", "--checkpoint", str(best),
+                "--input", str(sequence / PROC_THERMAL_DIR), "--output", str(out), "--no-png",
+                "--trajectory", "--intrinsics", str(sequence / PROC_CAM),
+            ]  # fmt: skip
     return None
 
 
