@@ -353,3 +353,29 @@ def test_infer_trajectory_refuses_what_it_cannot_do(
         assert code == 1 and len(lines) == 1, f"{name}: {err!r}"
         assert lines[0].startswith("error: ") and fragment in lines[0], f"{name}: {lines[0]}"
         assert not out_dir.exists() or not any(out_dir.iterdir()), name  # nothing half-written
+
+
+def test_infer_trajectory_of_a_network_only_pose_needs_no_intrinsics(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``model.pose_prior: none`` (the paper's pose): the network alone, no K; its poses are
+    those of the pose network on every consecutive pair."""
+    from thermodepth.predict import consecutive_relative_poses
+
+    params = _params()
+    params = dataclasses.replace(params, model=dataclasses.replace(params.model, pose_prior="none"))
+    ckpt = save_test_checkpoint(tmp_path / "none.pt", params)
+    frames = _panning(4, 2)
+    np.save(tmp_path / "pan.npy", frames)
+    code, out, err = _run(
+        capsys,
+        *("--checkpoint", ckpt, "--input", tmp_path / "pan.npy", "--output", tmp_path / "o"),
+        *("--device", "cpu", "--batch-size", "2", "--no-png", "--trajectory"),
+    )
+    assert code == 0, err
+    assert "trajectory of 3 steps" in out
+    model, loaded = load_model(ckpt, torch.device("cpu"))
+    whole = consecutive_relative_poses(model, frames, loaded, batch_size=3)
+    relative = np.load(tmp_path / "o" / "relative_poses.npy", allow_pickle=False)
+    np.testing.assert_allclose(relative, whole, atol=1e-6)
+    assert not np.allclose(relative, np.eye(4))  # an untrained network's poses, not identities
