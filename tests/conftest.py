@@ -7,10 +7,12 @@ Everything is deterministic and small (default 6 frames of 24×32 per sequence).
 from __future__ import annotations
 
 import dataclasses
+import os
 import shutil
 import sys
 from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -18,6 +20,9 @@ import pytest
 
 from thermodepth.data import layout
 from thermodepth.params import Params, load_params
+
+if TYPE_CHECKING:
+    from thermodepth.training.loop import TrainPaths
 
 # A minimal complete dataset: per scene type one training, one test, one validation-only sequence.
 SMALL_SEQUENCES: tuple[str, ...] = (
@@ -221,6 +226,40 @@ def tiny_train_params(batch_size: int, epoch_size: int, num_val_images: int) -> 
             num_val_images=num_val_images,
         ),
     )
+
+
+def train_paths(data: tuple[Path, Path], out: Path) -> TrainPaths:
+    """The train stage's outputs under ``out``; ``data``: (processed root, mapping cache)."""
+    from thermodepth.training.loop import TrainPaths
+
+    return TrainPaths(data[0], data[1], out / "checkpoints", out / "train.json", out / "train.png")
+
+
+def train_stage_call(
+    data: tuple[Path, Path], out: Path, params: Params, scene: str
+) -> tuple[TrainPaths, list[str], dict[str, str]]:
+    """The train stage's command on ``data`` with ``params`` (written to ``out/params.yaml``)
+    and its outputs under ``out``, and an environment without tracking, one thread, this
+    checkout's ``src`` first."""
+    import yaml
+
+    from thermodepth import config
+
+    out.mkdir(parents=True, exist_ok=True)
+    params_file = out / "params.yaml"
+    params_file.write_text(yaml.safe_dump(config.to_dict(params)))
+    paths = train_paths(data, out)
+    cmd = train_stage_command(
+        paths.processed_root, paths.cache_dir, paths.checkpoint_dir, paths.metrics_path,
+        paths.figure_path, scene, params_file,
+    )  # fmt: skip
+    env = {
+        **os.environ,
+        "THERMODEPTH_TRACKING": "off",
+        "OMP_NUM_THREADS": "1",
+        "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src"),
+    }
+    return paths, cmd, env
 
 
 def train_stage_command(

@@ -26,7 +26,13 @@ import pytest
 import torch
 import yaml
 
-from conftest import make_processed_vivid, tiny_train_params, train_stage_command
+from conftest import (
+    make_processed_vivid,
+    tiny_train_params,
+    train_paths,
+    train_stage_call,
+    train_stage_command,
+)
 from thermodepth import config
 from thermodepth.checkpoint import load_checkpoint
 from thermodepth.mapcache import open_cache, write_cache
@@ -108,29 +114,15 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return processed, cache
 
 
-def _paths(data: tuple[Path, Path], out: Path) -> TrainPaths:
-    return TrainPaths(data[0], data[1], out / "checkpoints", out / "train.json", out / "train.png")
+_paths = train_paths
 
 
 def _stage(
     data: tuple[Path, Path], out: Path, params: Params, marker: str = "", *extra: str
 ) -> subprocess.Popen[bytes]:
     """``pipeline/train.py`` as the train stage runs it (relaunching itself under torchrun)."""
-    out.mkdir(parents=True, exist_ok=True)
-    params_file = out / "params.yaml"
-    params_file.write_text(yaml.safe_dump(config.to_dict(params)))
-    paths = _paths(data, out)
-    cmd = train_stage_command(
-        paths.processed_root, paths.cache_dir, paths.checkpoint_dir, paths.metrics_path,
-        paths.figure_path, SCENE, params_file,
-    )  # fmt: skip
-    env = {
-        **os.environ,
-        "THERMODEPTH_TRACKING": "off",
-        "OMP_NUM_THREADS": "1",
-        "PYTHONPATH": str(ROOT / "src"),
-        "THERMODEPTH_TEST_MARKER": marker,  # finds this job's workers in /proc
-    }
+    _, cmd, env = train_stage_call(data, out, params, SCENE)
+    env["THERMODEPTH_TEST_MARKER"] = marker  # finds this job's workers in /proc
     return subprocess.Popen(
         [*cmd, *extra], cwd=out, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )

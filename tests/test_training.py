@@ -18,10 +18,8 @@ import cv2
 import numpy as np
 import pytest
 import torch
-import yaml
 
-from conftest import make_processed_vivid, tiny_train_params, train_stage_command
-from thermodepth import config
+from conftest import make_processed_vivid, tiny_train_params, train_paths, train_stage_call
 from thermodepth.camera import scale_intrinsics
 from thermodepth.checkpoint import load_checkpoint, load_model
 from thermodepth.data.layout import PROC_POSES, read_split
@@ -72,8 +70,7 @@ def data(tmp_path_factory: pytest.TempPathFactory, tiny_params: Params) -> tuple
     return processed, cache
 
 
-def _paths(data: tuple[Path, Path], out: Path) -> TrainPaths:
-    return TrainPaths(data[0], data[1], out / "checkpoints", out / "train.json", out / "train.png")
+_paths = train_paths
 
 
 @pytest.fixture(scope="module")
@@ -758,21 +755,6 @@ def _assert_same_bytes(a: Path, b: Path) -> None:
         assert (a / f"{name}.pt").read_bytes() == (b / f"{name}.pt").read_bytes(), name
 
 
-def _stage_call(
-    tmp_path: Path, data: tuple[Path, Path], params: Params
-) -> tuple[TrainPaths, list[str], dict[str, str]]:
-    """The train stage's command on the test data with ``params`` (written to a file), and an
-    environment without tracking, one thread."""
-    params_file = tmp_path / "params.yaml"
-    params_file.write_text(yaml.safe_dump(config.to_dict(params)))
-    paths = _paths(data, tmp_path)
-    cmd = train_stage_command(
-        paths.processed_root, paths.cache_dir, paths.checkpoint_dir, paths.metrics_path,
-        paths.figure_path, SCENE, params_file,
-    )  # fmt: skip
-    return paths, cmd, {**os.environ, "THERMODEPTH_TRACKING": "off", "OMP_NUM_THREADS": "1"}
-
-
 @pytest.mark.slow
 def test_resume_after_sigkill_equals_uninterrupted(
     tmp_path: Path,
@@ -781,7 +763,7 @@ def test_resume_after_sigkill_equals_uninterrupted(
     reference: tuple,
     no_tracking: None,
 ) -> None:
-    paths, cmd, env = _stage_call(tmp_path, data, tiny_params)
+    paths, cmd, env = train_stage_call(data, tmp_path, tiny_params, SCENE)
     proc = subprocess.Popen(
         cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )
@@ -813,7 +795,7 @@ def test_time_limit_stops_after_a_whole_epoch_and_resumes_to_the_same_run(
     """``--time-limit``: after epoch 1 the next epoch cannot fit in a microsecond, so the stage
     stops there with exit 75, last.pt at epoch 1 and no final output; a resume under a limit
     it fits in ends as the uninterrupted run, byte for byte."""
-    paths, cmd, env = _stage_call(tmp_path, data, tiny_params)
+    paths, cmd, env = train_stage_call(data, tmp_path, tiny_params, SCENE)
     proc = subprocess.run(
         [*cmd, "--time-limit", "1e-8"], cwd=tmp_path, env=env, capture_output=True, text=True
     )
