@@ -327,6 +327,7 @@ def test_infer_trajectory_refuses_what_it_cannot_do(
     cv2.imwrite(str(mixed / "000001.png"), _frames(1)[0])
     cv2.imwrite(str(mixed / "000002.png"), _frames(1, (40, 60))[0])
     (tmp_path / "K4.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 1 0\n")
+    (tmp_path / "Kskew.txt").write_text("50 0 30\n0.3 50 24\n0 0 1\n")
     k = ("--intrinsics", "50", "50", "30", "24")
     t = "--trajectory"
     cases = {
@@ -336,8 +337,15 @@ def test_infer_trajectory_refuses_what_it_cannot_do(
         "two sizes": ("mixed", (t, *k), "(frame 000002): 40x60 where the frames before are 48x60"),
         "three numbers": ("two.npy", (t, "--intrinsics", "50", "50", "30"), "FX FY CX CY"),
         "not numbers": ("two.npy", (t, "--intrinsics", "a", "b", "c", "d"), "not numbers"),
-        "negative focal": ("two.npy", (t, "--intrinsics", "-5", "50", "30", "24"), "positive"),
-        "not a K file": ("two.npy", (t, "--intrinsics", str(tmp_path / "K4.txt")), "3x3"),
+        "negative focal": ("two.npy", (t, "--intrinsics", "-5", "50", "30", "24"), "fx, fy > 0"),
+        "tiny focal": ("two.npy", (t, "--intrinsics", "1e-300", "1e-300", "30", "24"), "focal"),
+        "K of another size": (
+            "two.npy",
+            (t, "--intrinsics", "400", "400", "319.5", "255.5"),
+            "principal point",
+        ),
+        "skewed K file": ("two.npy", (t, "--intrinsics", str(tmp_path / "Kskew.txt")), "pinhole"),
+        "not a K file": ("two.npy", (t, "--intrinsics", str(tmp_path / "K4.txt")), "expected 3"),
         "missing K file": ("two.npy", (t, "--intrinsics", str(tmp_path / "no.txt")), "no.txt"),
         "K, no trajectory": ("two.npy", k, "--intrinsics is used by --trajectory only"),
     }
@@ -353,6 +361,15 @@ def test_infer_trajectory_refuses_what_it_cannot_do(
         assert code == 1 and len(lines) == 1, f"{name}: {err!r}"
         assert lines[0].startswith("error: ") and fragment in lines[0], f"{name}: {lines[0]}"
         assert not out_dir.exists() or not any(out_dir.iterdir()), name  # nothing half-written
+    # an earlier output stays as it was when a run into it fails on the way
+    keep = tmp_path / "keep"
+    assert _run(capsys, "--checkpoint", checkpoint, "--input", tmp_path / "two.npy",
+                "--output", keep, "--device", "cpu", "--trajectory", *k)[0] == 0  # fmt: skip
+    before = {f.name: f.read_bytes() for f in keep.iterdir()}
+    code, _, err = _run(capsys, "--checkpoint", checkpoint, "--input", mixed, "--output", keep,
+                        "--device", "cpu", "--batch-size", "1", "--trajectory", *k)  # fmt: skip
+    assert code == 1 and "--trajectory needs frames of one size" in err
+    assert {f.name: f.read_bytes() for f in keep.iterdir()} == before
 
 
 def test_infer_trajectory_of_a_network_only_pose_needs_no_intrinsics(

@@ -741,6 +741,17 @@ def test_resume_on_another_device_type_is_noted_and_recorded(
     assert "resuming from" in out
     assert f"note: {last} was trained on cuda; its remaining epochs run on cpu" in out
     assert load_checkpoint(last)["devices"] == ["cpu", "cuda"]
+    # a last.pt from before the record: its epochs stay "unknown", with nothing to note
+    older = _paths(data, tmp_path / "older")
+    train(older, SCENE, tiny_params, project_root=tmp_path, progress=False, stop_after_epoch=1)
+    last = older.checkpoint_dir / "last.pt"
+    state = torch.load(last, map_location="cpu", weights_only=True)
+    del state["devices"]
+    torch.save(state, last)
+    capsys.readouterr()
+    train(older, SCENE, tiny_params, project_root=tmp_path, progress=False)
+    assert "was trained on" not in capsys.readouterr().out
+    assert load_checkpoint(last)["devices"] == ["cpu", "unknown"]
 
 
 def _sha256(path: Path) -> str:

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 from pathlib import Path
 
 import yaml
@@ -110,10 +111,12 @@ def main() -> None:
         run_commands(stage("depth", s), out / "logs", env)
         run_commands(stage("pose", s), out / "logs", env)
     results = args.results or out / "results.md"
-    # The tables beside the run link its figures; tables written elsewhere (a committed
-    # docs/results_cpu_long.md) name them instead: runs/ is not committed, so links would be
-    # broken in every clone until the command is run there.
-    beside = results.resolve().is_relative_to(out.resolve())
+    # The tables link the figures when both lie in the run folder, or when the figures are
+    # written elsewhere (then presumably kept); tables outside the run folder of figures inside
+    # it (a committed docs/results_cpu_long.md, figures in runs/) name them instead: runs/ is
+    # not committed, so links would be broken in every clone until the command is run there.
+    inside = [path.resolve().is_relative_to(out.resolve()) for path in (results, figures)]
+    beside = inside[0] or not inside[1]
     write_report(
         out / "metrics",
         results,
@@ -130,7 +133,7 @@ def main() -> None:
 
 def _command_line(args: argparse.Namespace) -> str:
     """The command that wrote the tables, with the options that were given (for their header)."""
-    parts = ["python tools/run_profile.py", str(args.profile)]
+    parts = ["python", "tools/run_profile.py", str(args.profile)]
     for flag, value, default in (
         ("--params", args.params, Path("params.yaml")),
         ("--data", args.data, Path("data")),
@@ -145,7 +148,7 @@ def _command_line(args: argparse.Namespace) -> str:
     parts += [
         flag for flag, on in (("--parallel", args.parallel), ("--retrain", args.retrain)) if on
     ]
-    return " ".join(parts)
+    return shlex.join(parts)
 
 
 if __name__ == "__main__":

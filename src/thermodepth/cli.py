@@ -347,32 +347,25 @@ def read_intrinsics(values: Sequence[str]) -> np.ndarray:
     """``--intrinsics``: ``FX FY CX CY`` (pixels) or the path of a text file with the 3×3 K.
 
     Returns:
-        float64 ``[3, 3]``.
+        float64 ``[3, 3]``, a pinhole matrix (``thermodepth.data.files.check_intrinsics``; its
+        size is checked against the frames by :func:`run_infer`).
 
     Raises:
         ValueError: not 4 numbers or one readable 3×3 file, or not a pinhole K (fx, fy > 0).
     """
+    from thermodepth.data.files import check_intrinsics, read_intrinsics_txt
+
     if len(values) == 1:
-        path = Path(values[0])
-        try:
-            K = np.loadtxt(path, dtype=np.float64, ndmin=2)
-        except (OSError, ValueError) as err:
-            raise ValueError(f"{path}: cannot read intrinsics ({err})") from None
-        if K.shape != (3, 3) or not np.allclose(K[2], (0.0, 0.0, 1.0)):
-            raise ValueError(f"{path}: expected a 3x3 camera matrix K, last row 0 0 1")
-        where = str(path)
-    elif len(values) == 4:
-        try:
-            fx, fy, cx, cy = (float(v) for v in values)
-        except ValueError:
-            raise ValueError(f"--intrinsics: not numbers: {' '.join(values)}") from None
-        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-        where = "--intrinsics"
-    else:
+        return read_intrinsics_txt(values[0])
+    if len(values) != 4:
         raise ValueError("--intrinsics takes FX FY CX CY (pixels) or one file with the 3x3 K")
-    if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"{where}: focal lengths must be positive and every entry finite")
-    return K
+    try:
+        fx, fy, cx, cy = (float(v) for v in values)
+    except ValueError:
+        raise ValueError(f"--intrinsics: not numbers: {' '.join(values)}") from None
+    return check_intrinsics(
+        np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), "--intrinsics"
+    )
 
 
 def run_infer(
@@ -434,6 +427,15 @@ def run_infer(
     first = next(source.frames(), None)
     if first is not None:
         check.convert(first[1], f"{source.path} (frame {first[0]})")
+        if trajectory is not None and options.intrinsics is not None:
+            # a K of another resolution (the camera's full size for resized frames) is the
+            # likely mistake: its rotations would be wrong without any other sign
+            from thermodepth.data.files import check_intrinsics_for_size
+
+            check_intrinsics_for_size(
+                options.intrinsics, first[1].shape[:2], f"--intrinsics (frames {first[1].shape[1]}x"
+                f"{first[1].shape[0]} in {source.path})",
+            )  # fmt: skip
     m = engine.params.mapping
     model_size = (engine.params.train.height, engine.params.train.width)
     summary = InferSummary()

@@ -166,6 +166,8 @@ def save_trajectory_figure(panels: Sequence[TrajectoryPanel], path: str | Path, 
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.4), squeeze=False)
     styles = {"scale": ("tab:orange", "--"), "sim3": ("tab:blue", "-")}
     for ax, panel in zip(axes[0], panels, strict=True):
+        if panel.gt is None and not panel.aligned:
+            raise ValueError(f"save_trajectory_figure: {panel.name}: neither GT nor a prediction")
         if panel.gt is not None:
             ax.plot(panel.gt[:, 0], panel.gt[:, 2], color="black", lw=2, label="GT")
         for name, positions in panel.aligned.items():

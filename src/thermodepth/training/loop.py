@@ -139,8 +139,8 @@ class TrainState:
     epoch_seconds: list[float] = field(default_factory=list)
     # device types ("cpu", "cuda") whose epochs are in this run, sorted; a run resumed on another
     # device type than it started on adds in another float order (cuDNN, TF32, atomics) than
-    # one that stayed, so last.pt says so and a resume prints a note. Empty: unknown (a last.pt
-    # of an older version).
+    # one that stayed, so last.pt says so and a resume prints a note. "unknown": epochs of a
+    # last.pt written before the record existed (then no note: nothing to compare with).
     devices: list[str] = field(default_factory=list)
 
 
@@ -327,7 +327,7 @@ def _restore(
         epochs=[dict(e) for e in history.get("epochs", [])],
         step_loss=[float(x) for x in history.get("step_loss", torch.zeros(0)).tolist()],
         metrics=dict(state.get("metrics", {})),
-        devices=[str(d) for d in state.get("devices", [])],
+        devices=[str(d) for d in state.get("devices", ["unknown"] if state["epoch"] else [])],
     )
 
 
@@ -525,7 +525,8 @@ def _train(
             st.epoch_seconds = read_epoch_times(
                 paths.checkpoint_dir, sha256_file(last), st.epoch, stored
             )
-            if st.devices and device.type not in st.devices and st.epoch < tp.epochs:
+            known = st.devices and "unknown" not in st.devices
+            if known and device.type not in st.devices and st.epoch < tp.epochs:
                 print(
                     f"train {scene}: note: {last} was trained on {', '.join(st.devices)}; its "
                     f"remaining epochs run on {device.type}, so the weights will differ in "
