@@ -29,6 +29,7 @@ stages:
     params:                   # every synth key that changes the data (not workers)
       - synth.seed
       - synth.layout
+      - synth.street
       - synth.height
       - synth.width
       - synth.frames_per_sequence
@@ -339,6 +340,7 @@ stages:
     params:                   # every synth key that changes the data (not workers)
       - synth.seed
       - synth.layout
+      - synth.street
       - synth.height
       - synth.width
       - synth.frames_per_sequence
@@ -385,6 +387,7 @@ stages:
     params:                   # all methods are measured: not mapping.method
       - synth.seed
       - synth.layout
+      - synth.street
       - synth.height
       - synth.width
       - synth.frames_per_sequence

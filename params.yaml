@@ -6,6 +6,8 @@ synth:                      # synthetic raw-thermal ViViD-layout source (stages:
   layout: shared_space      # shared_space: one indoor space + one street per dataset from the master seed, every sequence (val, test too)
                             # a trajectory through them, the condition changes temperatures only (ViViD's recording protocol; upstream
                             # trains on real ViViD) | unseen_rooms: a random room/street per sequence (the former default, bit for bit)
+  street: straight          # the shared street (shared_space only): straight = one straight street, drives turn <= 4.5 deg/s
+                            # (every result so far) | crossing = a crossroads every drive turns at (15-20 deg/s, docs/synth.md)
   height: 256               # rendered thermal height (px)
   width: 320                # rendered thermal width (px)
   frames_per_sequence:      # raw frames per sequence, per scene type, before extract's speed subsampling (15 s at 20 fps:

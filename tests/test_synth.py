@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
+from thermodepth.camera import centred_intrinsics
 from thermodepth.config import ParamsError, from_mapping, to_dict
 from thermodepth.data import layout
 from thermodepth.data.extract import select_frames
@@ -44,6 +45,7 @@ def small(**overrides: object) -> SynthParams:
     base = dict(
         seed=0,
         layout="shared_space",
+        street="straight",
         height=64,
         width=80,
         frames_per_sequence={"indoor": 12, "outdoor": 12},
@@ -417,6 +419,7 @@ def test_raw_layout_written(tmp_path: Path) -> None:
         ("netd", -0.1, "netd"),
         ("num_val_sequences", -1, "num_val_sequences"),
         ("layout", "one_room", "layout"),
+        ("street", "roundabout", "street"),
     ],
 )
 def test_bad_params_fail_with_a_clear_message(key: str, value: object, message: str) -> None:
@@ -697,3 +700,108 @@ def test_long_sequences_vary_their_motion() -> None:
             in_corridor += int(np.any(plan.poses[:, 0, 3] > room_width))
     assert in_corridor >= 2
     assert directions == {-1, 1}
+
+
+# --- synth.street: crossing ---------------------------------------------------------------------
+
+
+def _crossing_params() -> SynthParams:
+    return dataclasses.replace(load_params(ROOT / "params.yaml").synth, street="crossing")
+
+
+def test_crossing_needs_the_shared_space() -> None:
+    data = {**to_dict(small()), "street": "crossing", "layout": "unseen_rooms"}
+    with pytest.raises(ParamsError, match="street: crossing needs layout: shared_space"):
+        from_mapping(SynthParams, data, source="params.yaml", prefix="synth")
+
+
+def test_crossing_drives_turn_at_intersection_rates_and_stay_in_lane() -> None:
+    """Every default-length drive of ``street: crossing`` turns by about 90° at the crossing,
+    at 12–25°/s at its fastest (a car at an intersection turns 15–20°/s; the straight street's
+    drives never exceed 5°/s), on the road and clear of every box; left and right turns and
+    both directions along the main street occur."""
+    params = _crossing_params()
+    turns, directions = set(), set()
+    for seed in (0, 1):
+        params = dataclasses.replace(params, seed=seed)
+        for name in default_sequence_names(params.num_val_sequences):
+            if parse_sequence(name).scene != "outdoor":
+                continue
+            plan = plan_sequence(name, params)
+            scene, R = plan.scene, plan.poses[:, :, :3]
+            assert scene.crossing_z is not None
+            yaw = np.unwrap(np.arctan2(R[:, 0, 2], R[:, 2, 2]))
+            total = np.rad2deg(yaw[-1] - yaw[0])
+            assert 75.0 < abs(total) < 105.0, (name, total)
+            rate = np.rad2deg(np.abs(yaw[5:] - yaw[:-5])) * params.fps / 5
+            assert 12.0 < rate.max() < 25.0, (name, rate.max())
+            turns.add(int(np.sign(total)))
+            directions.add(int(np.sign(plan.poses[1, 2, 3] - plan.poses[0, 2, 3])))
+            t = np.linspace(0.0, plan.times[-1], 4 * plan.times.size)
+            c = plan.trajectory.positions(t)
+            dist = _box_distance(c, scene.box_min, scene.box_max).min(axis=1)
+            assert dist.min() > 1.0, (name, dist.min())
+            # never off the road (the turn's arc starts a few metres before the crossing),
+            # mostly in a lane: within 2.5 m of a street's centre line
+            dx, dz = np.abs(c[:, 0]), np.abs(c[:, 2] - scene.crossing_z)
+            half = scene.road_half_width - 0.9  # a car's half width
+            assert np.all((dx < half) | (dz < half)), name
+            assert np.mean((dx < 2.5) | (dz < 2.5)) > 0.8, name
+            assert plan.speeds.min() > 0.5 and plan.speeds.max() < 6.5, name
+    assert turns == {-1, 1} and directions == {-1, 1}
+
+
+def test_crossing_lanes_are_clear_and_the_cross_street_is_turned_geometry() -> None:
+    plan = plan_sequence("outdoor_robust_day1", _crossing_params())
+    scene = plan.scene
+    zc = scene.crossing_z
+    assert zc is not None
+    lo, hi = scene.box_min, scene.box_max
+    # No box reaches into either street's driving lanes (|offset| < 3.3 m: parked cars end
+    # 3.5 m from the centre line) ...
+    in_main = (lo[:, 0] < 3.3) & (hi[:, 0] > -3.3)
+    in_cross = (lo[:, 2] < zc + 3.3) & (hi[:, 2] > zc - 3.3)
+    assert not np.any(in_main | in_cross)
+    # ... and both streets are furnished: facades with windows face each street.
+    facade = np.array([lb == "facade" for lb in scene.labels[2:]])
+    axis = scene.window_axis[2:]
+    assert np.sum(facade & (axis == 0)) > 10 and np.sum(facade & (axis == 2)) > 10
+    assert np.all(scene.window_axis[2:][~facade] == 0)
+    # The straight street's scene has windows on ±x faces only.
+    straight = plan_sequence("outdoor_robust_day1", small()).scene
+    assert straight.crossing_z is None and np.all(straight.window_axis == 0)
+
+
+def test_crossing_renders_the_cross_streets_road_and_windows() -> None:
+    """Looking down at the cross street's curb, the road (nearer the crossing's centre line)
+    is warmer than the sidewalk by day; a scene without the crossing shows sidewalk only. Looking
+    at a cross-street facade's road side, its windows are there (±z faces)."""
+    plan = plan_sequence("outdoor_robust_day1", _crossing_params())
+    scene = plan.scene
+    zc, half = scene.crossing_z, scene.road_half_width
+    assert zc is not None
+    K = centred_intrinsics(40.0, 48, 64)
+    rays = camera_rays(K, (48, 64))
+    down = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # forward = +y
+    pose = np.hstack([down, [[10.0], [-3.0], [zc + half]]])  # image rows run towards −z
+    for crossing, expect in ((zc, True), (None, False)):
+        t, depth = render_view(
+            dataclasses.replace(scene, crossing_z=crossing), pose, K, rays, 100.0
+        )
+        assert np.all(depth > 0)
+        step = float(np.median(t[30:]) - np.median(t[:18]))  # road rows minus sidewalk rows
+        assert (step > 1.0) if expect else (abs(step) < 0.5), (crossing, step)
+    # A cross-street facade seen from the road: windows change its temperature pattern.
+    facades = [
+        m
+        for m, lb in enumerate(scene.labels[2:])
+        if lb == "facade" and scene.window_axis[2 + m] == 2 and scene.box_min[m, 2] > zc
+    ]
+    m = max(facades, key=lambda k: scene.box_max[k, 0] - scene.box_min[k, 0])
+    x_mid = (scene.box_min[m, 0] + scene.box_max[m, 0]) / 2
+    pose = np.hstack([np.eye(3), [[x_mid], [-4.0], [zc]]])  # on the crossing, facing +z
+    no_windows = scene.window.copy()
+    no_windows[2 + m, 0] = 0.0
+    with_w, _ = render_view(scene, pose, K, rays, 100.0)
+    without, _ = render_view(dataclasses.replace(scene, window=no_windows), pose, K, rays, 100.0)
+    assert np.abs(with_w - without).max() > 1.0

@@ -49,6 +49,7 @@ _REQUIRED_KEYS = ("format", "model", "epoch", "global_step", "params")
 KEYS_ADDED: dict[tuple[str, str], Any] = {
     ("synth", "layout"): "unseen_rooms",
     ("synth", "sensor"): "flir14",
+    ("synth", "street"): "straight",
     ("model", "input_normalization"): "fixed",
     ("model", "input_units"): "counts14",
     ("model", "pose_net"): "squeeze_each",

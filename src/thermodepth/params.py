@@ -78,6 +78,9 @@ class SynthParams:
     # sequence, validation and test included, moves through them); unseen_rooms: one random
     # room or street per sequence (the former default; a harder generalization test).
     layout: Literal["shared_space", "unseen_rooms"]
+    # The shared street (shared_space only): straight (one straight street; every result before
+    # session 17) | crossing (a crossroads every drive turns at, as real routes do).
+    street: Literal["straight", "crossing"]
     height: int
     width: int
     frames_per_sequence: dict[str, int]
@@ -96,6 +99,11 @@ class SynthParams:
         _seed("seed", self.seed)
         if self.height < 16 or self.width < 16:
             raise ValueError(f"height and width must be >= 16 px, got {self.height}x{self.width}")
+        if self.street == "crossing" and self.layout != "shared_space":
+            raise ValueError(
+                "street: crossing needs layout: shared_space (unseen_rooms builds a straight "
+                "street around each drive)"
+            )
         _scene_table("frames_per_sequence", self.frames_per_sequence)
         _scene_table("depth_range", self.depth_range)
         _positive(fps=self.fps, workers=self.workers)

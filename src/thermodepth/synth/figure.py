@@ -139,7 +139,10 @@ def _plan_views(ax_in: plt.Axes, ax_out: plt.Axes, params: SynthParams) -> None:
     _draw_plan(ax_out, street, swap=True)
     for side in (-1, 1):
         ax_out.axhline(side * street.road_half_width, color="0.75", lw=0.6)
-    ax_out.set_ylim(-25, 25)
+        if street.crossing_z is not None:  # synth.street: crossing
+            ax_out.axvline(street.crossing_z + side * street.road_half_width, color="0.75", lw=0.6)
+    reach = 25 if street.crossing_z is None else 45  # the drives turn into the cross street
+    ax_out.set_ylim(-reach, reach)
     ax_out.set_xlim(float(street.box_min[:, 2].min()), float(street.box_max[:, 2].max()))
     ax_out.set_title(
         "shared street (plan, stretched along z; night: hot objects orange): every outdoor "

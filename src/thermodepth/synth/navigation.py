@@ -192,12 +192,13 @@ def wrap_angle(a: float) -> float:
 
 
 def fillet_path(
-    space: FreeSpace, waypoints: np.ndarray, radius: float, margin: float
+    space: FreeSpace | None, waypoints: np.ndarray, radius: float, margin: float
 ) -> SampledPath:
     """Straight legs through ``waypoints [K, 2]`` with each corner replaced by a circular arc of
     ``radius`` — smaller where the legs are short (the arc takes at most half of each leg) or
-    where the arc would come closer than ``margin`` to an obstacle (halved until it keeps it;
-    a tiny arc hugs the corner, which is clear). Consecutive duplicate waypoints are dropped.
+    where the arc would come closer than ``margin`` to an obstacle of ``space`` (halved until it
+    keeps it; a tiny arc hugs the corner, which is clear; ``space`` None: no obstacles, e.g. a
+    road). Consecutive duplicate waypoints are dropped.
     """
     pts = [np.asarray(waypoints[0], dtype=np.float64)]
     for p in np.asarray(waypoints, dtype=np.float64)[1:]:
@@ -220,7 +221,7 @@ def fillet_path(
             continue
         half = np.tan(abs(turn) / 2)
         r = min(radius, 0.5 * min(lengths[k - 1], lengths[k]) / half)
-        while r > 0.02:
+        while space is not None and r > 0.02:
             arc = _arc_points(pts[k] - dirs[k - 1] * r * half, heads[k - 1], turn, r)
             if np.all(space.at(arc) >= margin):
                 break

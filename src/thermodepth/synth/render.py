@@ -132,7 +132,7 @@ def plan_sequence(name: str, params: SynthParams, num_frames: int | None = None)
         space = (
             indoor_space(shared)
             if spec.scene == "indoor"
-            else street_route(shared, route_travel(duration))
+            else street_route(shared, route_travel(duration), params.street == "crossing")
         )
         traj = make_shared_trajectory(spec, _rng(seed, _STREAM_TRAJECTORY), space, duration)
         scene = space.scene(spec.condition)
@@ -392,26 +392,37 @@ def _shade(
         d2 = (X[0][sl] - f32(c[0])) ** 2 + (X[1][sl] - f32(c[1])) ** 2 + (X[2][sl] - f32(c[2])) ** 2
         temp[sl] += gain[sl] * f32(a) * np.exp(f32(-0.5 / s**2) * d2)
 
-    # Facade windows on the faces looking at the road (±x), a grid in (z, height).
-    win = (scene.window[ids, 0] != 0) & (axis == 0) & box
+    # Facade windows on the faces looking at the road (±x for the main street, ±z for a cross
+    # street: Scene.window_axis), a grid in (position along the facade, height).
+    win = (scene.window[ids, 0] != 0) & (axis == scene.window_axis[ids]) & box
     if np.any(win):
         sid = ids[win]
         dT, sx, sy = scene.window[sid].T
         fp = footprint[win]
-        uu = np.mod(X[2][win] - scene.box_min[sid - FIRST_BOX_ID, 2], sx) / sx
+        along = np.where(axis[win] == 0, 2, 0)  # the grid runs along z on ±x faces, else x
+        start = scene.box_min[sid - FIRST_BOX_ID, along]
+        uu = np.mod(np.where(along == 2, X[2][win], X[0][win]) - start, sx) / sx
         vv = np.mod(-X[1][win], sy) / sy
         pat = _pulse(uu, 0.25, 0.75, np.clip(fp / sx, 1e-3, 0.25))
         pat *= _pulse(vv, 0.35, 0.8, np.clip(fp / sy, 1e-3, 0.2))
         temp[win] += (dT * pat).astype(f32)
 
-    # Ground: road vs sidewalk, dashed centre line.
+    # Ground: road vs sidewalk, dashed centre line (a cross street's too, none on the crossing).
     gnd = ids == GROUND_ID
     if np.any(gnd):
         xg, zg, fp = X[0][gnd], X[2][gnd], np.maximum(footprint[gnd], f32(1e-3))
-        road = _pulse(xg, -scene.road_half_width, scene.road_half_width, fp)
-        g = scene.sidewalk_dT + (scene.road_dT - scene.sidewalk_dT) * road
+        half = scene.road_half_width
+        road = _pulse(xg, -half, half, fp)
         line = _pulse(xg, -0.07, 0.07, fp)
         line *= _pulse(np.mod(zg, 6.0) / 6.0, 0.25, 0.75, np.clip(fp / 6.0, 1e-3, 0.25))
+        if scene.crossing_z is not None:
+            zc = zg - f32(scene.crossing_z)
+            cross = _pulse(zc, -half, half, fp)
+            cross_line = _pulse(zc, -0.07, 0.07, fp)
+            cross_line *= _pulse(np.mod(xg, 6.0) / 6.0, 0.25, 0.75, np.clip(fp / 6.0, 1e-3, 0.25))
+            line = line * (1 - cross) + cross_line * (1 - road)
+            road = np.maximum(road, cross)
+        g = scene.sidewalk_dT + (scene.road_dT - scene.sidewalk_dT) * road
         temp[gnd] += (g + scene.marking_dT * line).astype(f32)
 
     if np.any(sky):

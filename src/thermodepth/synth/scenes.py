@@ -65,14 +65,18 @@ class Scene:
         texture_amp: float64 ``[S]`` texture amplitude (K, standard deviation).
         texture_phase: float64 ``[S, N_WAVES]`` per-surface wave phases.
         halo_gain: float64 ``[S]``: 1 for ordinary surfaces, 0 for the hot objects themselves.
-        window: float64 ``[S, 3]`` facade window grid (dT, spacing along z, spacing in height);
-            dT = 0: no windows.
+        window: float64 ``[S, 3]`` facade window grid (dT, spacing along the facade, spacing in
+            height); dT = 0: no windows.
         wave_vec: float64 ``[N_WAVES, 3]`` texture wave vectors (rad/m); wave_amp ``[N_WAVES]``.
         hot_center: float64 ``[Q, 3]``, hot_amp ``[Q]`` (K), hot_sigma ``[Q]`` (m): halos.
         ambient: ambient temperature (K).
         sky_horizon, sky_zenith: sky temperatures (K) at the horizon and overhead.
         road_half_width, road_dT, sidewalk_dT, marking_dT: ground plane zones (outdoor).
         labels: ``[S]`` what each surface is (for documentation and figures).
+        window_axis: int ``[S]``: the axis of the faces that carry the windows, 0 (±x faces,
+            the grid along z) or 2 (±z faces, the grid along x).
+        crossing_z: ``z`` (m) of a cross street's centre line (a road along ``x`` of the same
+            half width), or None.
     """
 
     box_min: np.ndarray
@@ -98,6 +102,8 @@ class Scene:
     sidewalk_dT: float
     marking_dT: float
     labels: list[str]
+    window_axis: np.ndarray
+    crossing_z: float | None = None
 
     def summary(self) -> dict[str, int]:
         """How many boxes of each kind the scene contains (``{"lamp": 6, ...}``; a person, car
@@ -121,6 +127,7 @@ class _Builder:
     tex: list[float] = field(default_factory=list)
     gains: list[float] = field(default_factory=list)
     windows: list[tuple[float, float, float]] = field(default_factory=list)
+    window_axes: list[int] = field(default_factory=list)
     labels: list[str] = field(default_factory=list)
     hot: list[tuple[np.ndarray, float, float]] = field(default_factory=list)
 
@@ -136,6 +143,7 @@ class _Builder:
         hot: bool = False,
         interior: bool = False,
         window: tuple[float, float, float] = (0.0, 1.0, 1.0),
+        window_axis: int = 0,
         faces: np.ndarray | None = None,
     ) -> None:
         lo_a, hi_a = np.asarray(lo, float), np.asarray(hi, float)
@@ -148,7 +156,10 @@ class _Builder:
         self.faces.append(np.asarray(faces, float))
         self.tex.append(tex)
         self.gains.append(0.0 if hot else 1.0)
+        if window_axis not in (0, 2):
+            raise ValueError(f"window_axis must be 0 or 2, got {window_axis}")
         self.windows.append(window)
+        self.window_axes.append(window_axis)
         self.labels.append(label)
 
     def halo(self, center: tuple[float, float, float], amp: float, sigma: float) -> None:
@@ -182,6 +193,7 @@ class _Builder:
         sky: tuple[float, float],
         ground: tuple[float, float, float, float],
         ground_tex: float,
+        crossing_z: float | None = None,
     ) -> Scene:
         m = len(self.boxes)
         s = m + FIRST_BOX_ID
@@ -198,6 +210,8 @@ class _Builder:
         win = np.zeros((s, 3))
         win[:, 1:] = 1.0
         win[FIRST_BOX_ID:] = np.asarray(self.windows, float).reshape(m, 3)
+        win_axis = np.zeros(s, np.int64)
+        win_axis[FIRST_BOX_ID:] = self.window_axes
         # Texture waves: log-uniform wavelengths, isotropic directions, amplitudes normalized so
         # that the summed texture has unit standard deviation (scaled per surface by texture_amp).
         log_lo, log_hi = np.log(WAVELENGTH_RANGE_M)
@@ -232,6 +246,8 @@ class _Builder:
             sidewalk_dT=ground[2],
             marking_dT=ground[3],
             labels=["sky", "ground", *self.labels],
+            window_axis=win_axis,
+            crossing_z=crossing_z,
         )
 
 

@@ -19,14 +19,18 @@ condition could need is drawn for every condition in a fixed order, so:
 Indoor: a room of about 10 × 14 m (windows, radiators and desks with monitors on the outer wall,
 cabinets and desks along the others, a desk island, free-standing pillars, ceiling lamps, people
 standing still) and a corridor beside it behind a partition with two wide doorways, so that walks
-can loop room → corridor → room. Outdoor: a straight street of a few hundred metres (facades
-with windows, parked cars, some with hot engines, street lamps, pedestrians), long enough for
-every sequence to start at its own place and drive its whole length in either direction with
-140 m of street ahead (the legacy street's look-ahead).
+can loop room → corridor → room. Outdoor (``synth.street``): ``straight`` — a straight street of a
+few hundred metres (facades with windows, parked cars, some with hot engines, street lamps,
+pedestrians), long enough for every sequence to start at its own place and drive its whole
+length in either direction with 140 m of street ahead (the legacy street's look-ahead);
+``crossing`` — the same kind of street crossed at right angles by a second one, both with that
+look-ahead, so that every drive can turn at the crossroads (boxes stay axis-aligned: the cross
+street is a straight street turned by 90°).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -83,8 +87,11 @@ class Part:
             hot or at the body's temperature), ``pole``, ``street_lamp``, ``person``.
         lo, hi: box corners (m).
         halo: where a hot object's heat halo is centred (m), if it has one.
-        side: the street side (−1 left, +1 right) outdoors; 0 indoors.
-        window: facade window grid spacing ``(along z, in height)`` (m).
+        side: the street side (−1 left, +1 right, seen driving along the street's axis towards
+            its far end) outdoors; 0 indoors.
+        window: facade window grid spacing ``(along the street, in height)`` (m).
+        street_axis: the world axis the part's street runs along: 2 (``z``, the main street) or
+            0 (``x``, the cross street of ``synth.street: crossing``).
     """
 
     kind: str
@@ -93,6 +100,7 @@ class Part:
     halo: tuple[float, float, float] | None = None
     side: float = 0.0
     window: tuple[float, float] = (1.0, 1.0)
+    street_axis: int = 2
 
     def halo_centre(self) -> tuple[float, float, float]:
         """:attr:`halo`, of a part that has one (lamps, monitors, radiators, engines)."""
@@ -134,14 +142,18 @@ class IndoorSpace:
 
 @dataclass(frozen=True)
 class StreetRoute:
-    """The dataset's one outdoor route: a straight street along ``z`` from 0 to ``length``.
+    """The dataset's one outdoor route: a street along ``z`` from 0 to ``length``, and with
+    ``synth.street: crossing`` a cross street along ``x`` (``|x| <= cross_half_length``)
+    centred on ``z = crossing_z``, of the same width.
 
     Attributes:
         parts: the geometry, in a fixed order.
         thermal_seed: seed of the thermal draws (:meth:`scene`).
-        road_half_width: half width of the road (m); lanes are at ``|x|`` 1.5–1.9 m.
+        road_half_width: half width of the road (m); lanes are 1.5–1.9 m off the centre line.
         length: street length (m).
         travel: the farthest a sequence drives (m).
+        crossing_z: where the cross street crosses (m), or None (a straight street).
+        cross_half_length: how far the cross street runs either way from ``x = 0`` (m).
     """
 
     parts: tuple[Part, ...]
@@ -149,10 +161,14 @@ class StreetRoute:
     road_half_width: float
     length: float
     travel: float
+    crossing_z: float | None = None
+    cross_half_length: float = 0.0
 
     def start_window(self, direction: int) -> tuple[float, float]:
         """Where a sequence driving towards ``+z`` (``direction`` 1) or ``−z`` (−1) may start,
-        so that its whole drive has :data:`LOOK_AHEAD_M` of street ahead."""
+        so that its whole drive has :data:`LOOK_AHEAD_M` of street ahead (straight street)."""
+        if self.crossing_z is not None:
+            raise ValueError("start_window: a drive through the crossing starts from it")
         if direction > 0:
             return LOOK_AHEAD_M, LOOK_AHEAD_M + START_SPAN_M
         return self.length - LOOK_AHEAD_M - START_SPAN_M, self.length - LOOK_AHEAD_M
@@ -181,13 +197,23 @@ def indoor_space(seed: int) -> IndoorSpace:
 
 
 @functools.lru_cache(maxsize=4)
-def street_route(seed: int, travel: float) -> StreetRoute:
-    """Build the street of master-derived ``seed`` for drives of up to ``travel`` metres."""
+def street_route(seed: int, travel: float, crossing: bool = False) -> StreetRoute:
+    """Build the street of master-derived ``seed`` for drives of up to ``travel`` metres
+    (``crossing``: with a cross street that every drive turns into, ``synth.street``)."""
     g = _rng(seed, 0)
     road = g.uniform(5.5, 6.0)  # half width: a lane each way plus parking
-    length = 2 * LOOK_AHEAD_M + START_SPAN_M + travel
-    parts = _street_layout(g, road, length)
-    return StreetRoute(tuple(parts), int(g.integers(2**63)), road, length, travel)
+    if not crossing:
+        length = 2 * LOOK_AHEAD_M + START_SPAN_M + travel
+        parts = _street_layout(g, road, length)
+        return StreetRoute(tuple(parts), int(g.integers(2**63)), road, length, travel)
+    # A drive reaches the crossing within ``travel`` of its start and then drives at most
+    # ``travel`` along the cross street; both streets go on for LOOK_AHEAD_M beyond that.
+    zc = max(travel, LOOK_AHEAD_M) + 10.0
+    half = travel + LOOK_AHEAD_M + 10.0
+    main = _clear_crossing(_street_layout(g, road, 2 * zc), zc, road)
+    cross = _clear_crossing(_street_layout(g, road, 2 * half), half, road)
+    parts = main + [_turned(p, half, zc) for p in cross]
+    return StreetRoute(tuple(parts), int(g.integers(2**63)), road, 2 * zc, travel, zc, half)
 
 
 # --- indoor geometry ----------------------------------------------------------------------------
@@ -466,6 +492,51 @@ def _street_layout(g: np.random.Generator, road: float, length: float) -> list[P
     return parts
 
 
+# Around a crossing: facades keep the cross street's road and sidewalks clear (the road's half
+# width + this, m); parked cars, lamps and pedestrians keep clear of the corner by more.
+_CROSSING_FACADE_M = 3.0
+_CROSSING_CLEAR_M = 8.0
+
+
+def _clear_crossing(parts: list[Part], at: float, road: float) -> list[Part]:
+    """The parts of a straight street (along ``z``) with a cross street of half width ``road``
+    at ``z = at`` cut out: facades reaching into it are cut back to its sidewalks (pieces
+    shorter than 2 m dropped), the other parts near the corner dropped."""
+    out: list[Part] = []
+    for p in parts:
+        if p.kind != "facade":
+            if p.hi[2] > at - road - _CROSSING_CLEAR_M and p.lo[2] < at + road + _CROSSING_CLEAR_M:
+                continue
+            out.append(p)
+            continue
+        gap_lo, gap_hi = at - road - _CROSSING_FACADE_M, at + road + _CROSSING_FACADE_M
+        for lo_z, hi_z in ((p.lo[2], min(p.hi[2], gap_lo)), (max(p.lo[2], gap_hi), p.hi[2])):
+            if hi_z - lo_z >= 2.0:
+                out.append(
+                    dataclasses.replace(p, lo=(p.lo[0], p.lo[1], lo_z), hi=(p.hi[0], p.hi[1], hi_z))
+                )
+    return out
+
+
+def _turned(p: Part, half: float, zc: float) -> Part:
+    """A part of a straight street laid out along ``z`` over ``[0, 2 half]``, turned by 90° onto
+    the cross street: local ``z`` becomes world ``x = z − half``, local ``x`` world
+    ``z = zc − x`` (so the local street's left side, ``x < 0``, is on the cross street's ``+z``
+    side: its left driving towards ``+x``). Boxes stay axis-aligned."""
+
+    def turn(q: tuple[float, float, float]) -> tuple[float, float, float]:
+        return (q[2] - half, q[1], zc - q[0])
+
+    lo, hi = _corners(turn(p.lo), turn(p.hi))
+    halo = None if p.halo is None else turn(p.halo)
+    return dataclasses.replace(p, lo=lo, hi=hi, halo=halo, street_axis=0)
+
+
+# A box's faces (−x, +x, −y, +y, −z, +z) after :func:`_turned`: world face k is local face
+# _TURNED_FACES[k] (world −x/+x = local −z/+z, world −z/+z = local +x/−x).
+_TURNED_FACES = np.array([4, 5, 2, 3, 1, 0])
+
+
 # --- thermal state per condition ---------------------------------------------------------------
 
 
@@ -539,12 +610,25 @@ def _street_scene(route: StreetRoute, condition: str) -> Scene:
         k = p.kind
         if k == "facade":  # day: sun-heated, the left facades' road side most; night: stored heat
             temp = ambient + pick((1.0, 5.0), (0.0, 2.5))
-            faces = t.uniform(-0.4, 0.4, 6)
+            faces = t.uniform(-0.4, 0.4, 6)  # in the street's own frame (along z)
             sun = u(2.0, 5.0)
             if not night and p.side < 0:
                 faces[1] += sun
             win = -pick((2.0, 5.0), (3.0, 7.0))  # glass reflects the cold sky
-            b.box(p.lo, p.hi, temp, k, tex=u(0.3, 0.6), faces=faces, window=(win, *p.window))
+            # Windows on the faces looking at the street: ±x for the main street, ±z across.
+            axis = 0
+            if p.street_axis == 0:
+                faces, axis = faces[_TURNED_FACES], 2
+            b.box(
+                p.lo,
+                p.hi,
+                temp,
+                k,
+                tex=u(0.3, 0.6),
+                faces=faces,
+                window=(win, *p.window),
+                window_axis=axis,
+            )
         elif k == "car":  # metal radiates to the night sky; sun-heated by day
             body = ambient + pick((3.0, 10.0), (-2.0, 0.5))
             b.box(p.lo, p.hi, body, k, tex=0.3)
@@ -577,4 +661,10 @@ def _street_scene(route: StreetRoute, condition: str) -> Scene:
         pick((3.0, 6.0), (0.5, 0.5)),
         -0.8 if night else -3.0,
     )
-    return b.build(has_ground=True, sky=(horizon, zenith), ground=ground, ground_tex=u(0.3, 0.6))
+    return b.build(
+        has_ground=True,
+        sky=(horizon, zenith),
+        ground=ground,
+        ground_tex=u(0.3, 0.6),
+        crossing_z=route.crossing_z,
+    )

@@ -277,6 +277,8 @@ _PLAN_MARGIN_S = 1.0
 # Walking: braking/speeding up in turns (m/s^2); goals at least this far along the roadmap (m);
 # the largest turn from one goal's path into the next one's (deg; more: a U-turn on the spot).
 _WALK_ACCEL = 0.5
+# A car braking before and speeding up after a turn at the crossing (m/s^2).
+_CAR_ACCEL = 1.0
 _MIN_GOAL_M = 5.0
 _MAX_GOAL_TURN_DEG = 100.0
 
@@ -307,6 +309,8 @@ def make_shared_trajectory(
     if spec.scene == "outdoor":
         if not isinstance(space, StreetRoute):
             raise TypeError("an outdoor sequence needs a StreetRoute")
+        if space.crossing_z is not None:
+            return _drive_through_crossing(rng, pace, space, t)
         return _drive(rng, pace, space, t)
     if not isinstance(space, IndoorSpace):
         raise TypeError("an indoor sequence needs an IndoorSpace")
@@ -384,6 +388,61 @@ def _drive(
         shake,
         0.0,
     )
+
+
+def _drive_through_crossing(
+    rng: np.random.Generator, pace: np.random.Generator, route: StreetRoute, t: np.ndarray
+) -> SampledTrajectory:
+    """A car on the main street's right-hand lane towards ``+z`` or ``−z`` that turns left or
+    right at the crossing into the cross street's right-hand lane (``synth.street: crossing``).
+
+    The turn is a circular arc (right 6–9 m, left 9–13 m radius: the inner and the outer corner
+    of the crossing); the car slows down so that its heading turns at most 15–20°/s (what a
+    car turning at an intersection does; v = rate · radius: 1.6–3.2 m/s on a right turn,
+    2.4–4.5 m/s on a left one), braking and speeding up at 1 m/s². It reaches the crossing
+    after 30–55 % of its plan, weaves a little within its lane, and has the straight drive's
+    speed profile, slow parts, steering wobble, road bumps and shake otherwise.
+    """
+    u = rng.uniform
+    deg = np.pi / 180.0
+    if route.crossing_z is None:
+        raise ValueError("_drive_through_crossing needs a street with a crossing")
+    angles = _vehicle_angles(rng)
+    direction = 1 if u() < 0.5 else -1
+    right = u() < 0.5
+    lane, lane_out = u(1.5, 1.9), u(1.5, 1.9)
+    v_mean, v_amp = u(3.0, 5.0), u(0.05, 0.2)
+    v_period, v_phase = u(6.0, 12.0), u(0, 2 * np.pi)
+    lateral = (u(0.15, 0.5), u(40.0, 80.0), u(0, 2 * np.pi))
+    radius = u(6.0, 9.0) if right else u(9.0, 13.0)
+    turn_rate = u(15.0, 20.0) * deg
+    share = u(0.3, 0.55)
+    shake = _shake(rng, 0.05 * deg, 0.002, (8.0, 15.0))
+    env = _slow_parts(pace, t, depth=(0.3, 0.6), width=(3.0, 8.0), gap=(8.0, 20.0))
+    v_target = v_mean * (1 + v_amp * np.sin(2 * np.pi * t / v_period + v_phase)) * env
+    if route_travel(t[-1] - t[0] - 2 * _PLAN_MARGIN_S) > route.travel:
+        raise ValueError("street route too short for the planned drive")
+    # Planned towards +z (keep right: x = +lane), then turned by 180° about the crossing's
+    # centre for a drive towards −z. Right turn: into the lane towards +x, at z = zc − lane_out.
+    zc = route.crossing_z
+    exit_z = zc - lane_out if right else zc + lane_out
+    approach = share * float(np.sum(v_target)) * nav.TIME_STEP_S
+    far = route.travel + 20.0
+    waypoints = np.array(
+        [[lane, exit_z - approach], [lane, exit_z], [far if right else -far, exit_z]]
+    )
+    path = nav.fillet_path(None, waypoints, radius, 0.0)
+    s = nav.time_along_path(path, v_target, turn_rate, _CAR_ACCEL)
+    heading = np.interp(s, path.s, path.heading)
+    a, period, phase = lateral
+    w = 2 * np.pi / period
+    weave = a * np.sin(w * s + phase)
+    x = np.interp(s, path.s, path.x) + weave * np.cos(heading)
+    z = np.interp(s, path.s, path.z) - weave * np.sin(heading)
+    heading = heading + np.arctan(a * w * np.cos(w * s + phase))
+    if direction < 0:
+        x, z, heading = -x, 2 * zc - z, heading + np.pi
+    return SampledTrajectory("vehicle", t[0], x, z, heading, VEHICLE_HEIGHT_M, angles, shake, 0.0)
 
 
 def _slow_parts(
