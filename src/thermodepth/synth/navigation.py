@@ -282,15 +282,29 @@ def straight_path(
     (lane keeping: ``offset = (a, period, phase)``); the heading follows the tangent."""
     n = max(int(np.ceil(length / (5 * PATH_STEP_M))), 1) + 1
     s = np.linspace(0.0, length, n)
+    x = start[0] + np.sin(heading) * s
+    z = start[1] + np.cos(heading) * s
+    x, z, h = lane_weave(s, x, z, heading, offset)
+    return SampledPath(s, x, z, h, np.full(n, np.inf))
+
+
+def lane_weave(
+    s: np.ndarray,
+    x: np.ndarray,
+    z: np.ndarray,
+    heading: np.ndarray | float,
+    offset: tuple[float, float, float],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A car's lane keeping: points ``(x, z) [T]`` at arc length ``s [T]`` of a path with
+    ``heading`` (rad) moved sideways (to the right) by ``a sin(2π s / period + phase)``,
+    ``offset = (a, period, phase)``; the heading turned to follow the offset's tangent.
+    Returns ``(x, z, heading)``, each ``[T]``."""
     a, period, phase = offset
     w = 2 * np.pi / period
     lateral = a * np.sin(w * s + phase)
-    fwd = np.array([np.sin(heading), np.cos(heading)])
-    right = np.array([np.cos(heading), -np.sin(heading)])
-    x = start[0] + fwd[0] * s + right[0] * lateral
-    z = start[1] + fwd[1] * s + right[1] * lateral
-    h = heading + np.arctan(a * w * np.cos(w * s + phase))
-    return SampledPath(s, x, z, h, np.full(n, np.inf))
+    x = x + lateral * np.cos(heading)
+    z = z - lateral * np.sin(heading)
+    return x, z, heading + np.arctan(a * w * np.cos(w * s + phase))
 
 
 def time_along_path(

@@ -143,8 +143,8 @@ class IndoorSpace:
 @dataclass(frozen=True)
 class StreetRoute:
     """The dataset's one outdoor route: a street along ``z`` from 0 to ``length``, and with
-    ``synth.street: crossing`` a cross street along ``x`` (``|x| <= cross_half_length``)
-    centred on ``z = crossing_z``, of the same width.
+    ``synth.street: crossing`` a cross street along ``x`` centred on ``z = crossing_z``, of the
+    same width.
 
     Attributes:
         parts: the geometry, in a fixed order.
@@ -153,7 +153,6 @@ class StreetRoute:
         length: street length (m).
         travel: the farthest a sequence drives (m).
         crossing_z: where the cross street crosses (m), or None (a straight street).
-        cross_half_length: how far the cross street runs either way from ``x = 0`` (m).
     """
 
     parts: tuple[Part, ...]
@@ -162,7 +161,6 @@ class StreetRoute:
     length: float
     travel: float
     crossing_z: float | None = None
-    cross_half_length: float = 0.0
 
     def start_window(self, direction: int) -> tuple[float, float]:
         """Where a sequence driving towards ``+z`` (``direction`` 1) or ``−z`` (−1) may start,
@@ -213,7 +211,7 @@ def street_route(seed: int, travel: float, crossing: bool = False) -> StreetRout
     main = _clear_crossing(_street_layout(g, road, 2 * zc), zc, road)
     cross = _clear_crossing(_street_layout(g, road, 2 * half), half, road)
     parts = main + [_turned(p, half, zc) for p in cross]
-    return StreetRoute(tuple(parts), int(g.integers(2**63)), road, 2 * zc, travel, zc, half)
+    return StreetRoute(tuple(parts), int(g.integers(2**63)), road, 2 * zc, travel, zc)
 
 
 # --- indoor geometry ----------------------------------------------------------------------------

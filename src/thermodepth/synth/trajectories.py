@@ -433,13 +433,13 @@ def _drive_through_crossing(
     )
     path = nav.fillet_path(None, waypoints, radius, 0.0)
     s = nav.time_along_path(path, v_target, turn_rate, _CAR_ACCEL)
-    heading = np.interp(s, path.s, path.heading)
-    a, period, phase = lateral
-    w = 2 * np.pi / period
-    weave = a * np.sin(w * s + phase)
-    x = np.interp(s, path.s, path.x) + weave * np.cos(heading)
-    z = np.interp(s, path.s, path.z) - weave * np.sin(heading)
-    heading = heading + np.arctan(a * w * np.cos(w * s + phase))
+    x, z, heading = nav.lane_weave(
+        s,
+        np.interp(s, path.s, path.x),
+        np.interp(s, path.s, path.z),
+        np.interp(s, path.s, path.heading),
+        lateral,
+    )
     if direction < 0:
         x, z, heading = -x, 2 * zc - z, heading + np.pi
     return SampledTrajectory("vehicle", t[0], x, z, heading, VEHICLE_HEIGHT_M, angles, shake, 0.0)
