@@ -546,6 +546,51 @@ def test_consecutive_relative_poses_uses_pose_tgt_ref_order(checkpoints: Path) -
     np.testing.assert_allclose(rel[1], expected, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.parametrize(
+    "model_keys",
+    [
+        {},  # the default: concat_squeeze, rotation from alignment
+        {"pose_prior": "none", "pose_net": "squeeze_each"},
+        {"pose_net": "separate_encoder", "pose_input_scale": 2},
+    ],
+    ids=["concat_squeeze", "squeeze_each-none", "separate_encoder-x2"],
+)
+def test_streaming_odometry_equals_whole_stack_and_encodes_each_frame_once(
+    model_keys: dict[str, object],
+) -> None:
+    """``infer --trajectory``'s stream: batches of 3, 1 and 2 frames of raws at another size than
+    the model's give the depth of :func:`predict_depth` and the poses of
+    :func:`consecutive_relative_poses` on the whole stack; a shared-encoder head runs the depth
+    encoder once per batch (each frame once), where depth and pose apart run it twice."""
+    params = tiny_params()
+    params = dataclasses.replace(params, model=dataclasses.replace(params.model, **model_keys))
+    torch.manual_seed(3)
+    model = DepthPoseNet(params.model, load_pretrained=False).eval()
+    raws = np.random.default_rng(4).integers(7000, 9000, size=(6, 80, 120), dtype=np.uint16)
+    K = np.array([[90.0, 0.0, 59.5], [0.0, 90.0, 39.5], [0.0, 0.0, 1.0]])
+    K_or_none = None if params.model.pose_prior == "none" else K
+    calls = []
+    hook = model.encoder.register_forward_hook(lambda m, i, o: calls.append(len(i[0])))
+    stream = predict.StreamingOdometry(model, params, K_or_none, (80, 120))
+    parts = [stream.add(raws[a:b]) for a, b in ((0, 3), (3, 4), (4, 6))]
+    hook.remove()
+    assert [len(rel) for _, rel in parts] == [2, 1, 2]
+    # the frames of each batch, once: for depth and a shared-encoder head's pose both (a
+    # separate pose encoder is another network)
+    assert calls == [3, 1, 2]
+    depth = np.concatenate([d for d, _ in parts])
+    relative = np.concatenate([rel for _, rel in parts])
+    np.testing.assert_allclose(depth, predict.predict_depth(model, raws, params), rtol=1e-5)
+    whole = predict.consecutive_relative_poses(model, raws, params, batch_size=5, K=K_or_none)
+    np.testing.assert_allclose(relative, whole, atol=1e-6)
+    assert not np.allclose(relative, np.eye(4), atol=1e-4)  # real poses of an untrained net
+    with pytest.raises(ValueError, match="80, 120"):
+        stream.add(raws[:2, :40])
+    if K_or_none is not None:
+        with pytest.raises(ValueError, match="needs K"):
+            predict.StreamingOdometry(model, params, None, (80, 120))
+
+
 # --- viz, params, stage entry point -----------------------------------------------------------
 
 

@@ -39,6 +39,7 @@ if TYPE_CHECKING:  # cv2 is imported where a video is opened (`thermodepth --hel
 
     from thermodepth.models import DepthPoseNet
     from thermodepth.params import Params
+    from thermodepth.predict import StreamingOdometry
 
 VIDEO_SUFFIXES = (".mkv", ".avi", ".mp4", ".mov", ".webm")
 TIFF_SUFFIXES = (".tif", ".tiff")
@@ -261,7 +262,8 @@ class InferSummary:
         h, w = self.size
         line = (
             f"{output}: depth for {self.frames} frames at {h}x{w} ({engine} engine): "
-            f"{fps:.1f} frames/s end to end, {net:.1f} frames/s depth alone"
+            f"{fps:.1f} frames/s end to end, {net:.1f} frames/s "
+            f"{'depth and pose networks' if self.steps else 'depth'} alone"
         )
         if self.steps:
             line += f"; trajectory of {self.steps} steps ({TRAJECTORY_NAME})"
@@ -295,35 +297,37 @@ class _VideoOut:
 
 
 class _Trajectory:
-    """``--trajectory``: relative poses of consecutive frames, one batch at a time (the last
-    frame of a batch pairs with the first of the next, so streaming gives every pair once)."""
+    """``--trajectory``: depth and relative poses of consecutive frames, one batch at a time
+    (:class:`thermodepth.predict.StreamingOdometry`: every frame encoded once for both, the
+    last frame of a batch paired with the first of the next, so streaming gives every pair
+    once)."""
 
     def __init__(self, model: DepthPoseNet, params: Params, K: np.ndarray | None, where: str):
         self.model, self.params, self.K, self.where = model, params, K, where
-        self.previous: np.ndarray | None = None  # the last frame of the batch before
+        self.odometry: StreamingOdometry | None = None  # opened at the first frame's size
         self.relative: list[np.ndarray] = []  # float64 [n, 4, 4] per batch
 
-    def add(self, batch: list[tuple[str, np.ndarray]]) -> None:
-        """Poses of the pairs that end in ``batch`` (``(stem, raw uint16 [H, W])`` in order)."""
-        from thermodepth.predict import consecutive_relative_poses
+    def add(self, batch: list[tuple[str, np.ndarray]]) -> np.ndarray:
+        """Depth (float32 ``[n, train.height, train.width]``) of ``batch`` (``(stem, raw uint16
+        [H, W])`` in order) and the poses of the pairs that end in it."""
+        from thermodepth.predict import StreamingOdometry
 
-        raws = [raw for _, raw in batch]
-        size = (self.previous if self.previous is not None else raws[0]).shape
+        if self.odometry is None:
+            size = batch[0][1].shape
+            self.odometry = StreamingOdometry(self.model, self.params, self.K, (size[0], size[1]))
+        size = self.odometry.frame_size
         for stem, raw in batch:
             if raw.shape != size:
                 raise ValueError(
                     f"{self.where} (frame {stem}): {raw.shape[0]}x{raw.shape[1]} where the frames "
                     f"before are {size[0]}x{size[1]}; --trajectory needs frames of one size"
                 )
-        stack = ([] if self.previous is None else [self.previous]) + raws
-        if len(stack) >= 2:
-            rel = consecutive_relative_poses(
-                self.model, np.stack(stack), self.params, batch_size=len(stack) - 1, K=self.K
-            )
-            if not np.isfinite(rel).all():
-                raise ValueError(f"{self.where}: the pose network gave non-finite poses")
+        depth, rel = self.odometry.add(np.stack([raw for _, raw in batch]))
+        if not np.isfinite(rel).all():
+            raise ValueError(f"{self.where}: the pose network gave non-finite poses")
+        if len(rel):
             self.relative.append(rel)
-        self.previous = raws[-1]
+        return depth
 
     def write(self, out: Path) -> int:
         """Write the three trajectory files into ``out``; returns the number of steps."""
@@ -442,12 +446,13 @@ def run_infer(
 
     def flush(batch: list[tuple[str, np.ndarray]], out: Path, video: _VideoOut | None) -> None:
         # Resized here, not in the engine: a folder's frames may differ in size.
-        frames = np.stack([resize_thermal(raw, *model_size) for _, raw in batch])
         tick = time.perf_counter()
-        depths = engine.predict(frames)
+        if trajectory is None:
+            frames = np.stack([resize_thermal(raw, *model_size) for _, raw in batch])
+            depths = engine.predict(frames)
+        else:  # one encoder pass per frame for depth and pose, at the input's resolution (K's)
+            depths = trajectory.add(batch)
         summary.engine_seconds += time.perf_counter() - tick
-        if trajectory is not None:
-            trajectory.add(batch)  # at the input's resolution: K is the input's
         for (stem, raw), depth in zip(batch, depths, strict=True):
             if not np.isfinite(depth).all():
                 raise ValueError(
