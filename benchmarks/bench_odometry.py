@@ -7,7 +7,7 @@ of ``--batch-size`` raw frames streamed through:
   :func:`~thermodepth.predict.predict_depth` and the poses of the batch's pairs (the last frame
   of the batch before included) by :func:`~thermodepth.predict.consecutive_relative_poses`, so
   every frame went through the depth encoder twice;
-* ``shared``: :class:`~thermodepth.predict.StreamingOdometry`, each frame encoded once and its
+* ``shared``: :class:`~thermodepth.odometry.StreamingOdometry`, each frame encoded once and its
   maps reused by the shared-encoder pose head and the pair after it.
 
 Also timed alone: ``depth only`` (:func:`predict_depth`, what ``infer`` without
@@ -36,8 +36,8 @@ import numpy as np
 import torch
 
 from thermodepth.camera import scale_intrinsics
+from thermodepth.odometry import StreamingOdometry
 from thermodepth.predict import (
-    StreamingOdometry,
     consecutive_input_chunks,
     consecutive_relative_poses,
     predict_depth,

@@ -30,6 +30,7 @@ from thermodepth.evaluation import depth as eval_depth
 from thermodepth.evaluation import pose as eval_pose
 from thermodepth.metric_keys import DEPTH_METRIC_KEYS
 from thermodepth.models import DepthPoseNet
+from thermodepth.odometry import StreamingOdometry
 from thermodepth.params import Params, load_params
 from thermodepth.report import render_report
 from thermodepth.training import validation
@@ -571,7 +572,7 @@ def test_streaming_odometry_equals_whole_stack_and_encodes_each_frame_once(
     K_or_none = None if params.model.pose_prior == "none" else K
     calls = []
     hook = model.encoder.register_forward_hook(lambda m, i, o: calls.append(len(i[0])))
-    stream = predict.StreamingOdometry(model, params, K_or_none, (80, 120))
+    stream = StreamingOdometry(model, params, K_or_none, (80, 120))
     parts = [stream.add(raws[a:b]) for a, b in ((0, 3), (3, 4), (4, 6))]
     hook.remove()
     assert [len(rel) for _, rel in parts] == [2, 1, 2]
@@ -588,7 +589,7 @@ def test_streaming_odometry_equals_whole_stack_and_encodes_each_frame_once(
         stream.add(raws[:2, :40])
     if K_or_none is not None:
         with pytest.raises(ValueError, match="needs K"):
-            predict.StreamingOdometry(model, params, None, (80, 120))
+            StreamingOdometry(model, params, None, (80, 120))
 
 
 # --- viz, params, stage entry point -----------------------------------------------------------

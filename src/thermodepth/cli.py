@@ -38,8 +38,8 @@ if TYPE_CHECKING:  # cv2 is imported where a video is opened (`thermodepth --hel
     import cv2
 
     from thermodepth.models import DepthPoseNet
+    from thermodepth.odometry import StreamingOdometry
     from thermodepth.params import Params
-    from thermodepth.predict import StreamingOdometry
 
 VIDEO_SUFFIXES = (".mkv", ".avi", ".mp4", ".mov", ".webm")
 TIFF_SUFFIXES = (".tif", ".tiff")
@@ -298,7 +298,7 @@ class _VideoOut:
 
 class _Trajectory:
     """``--trajectory``: depth and relative poses of consecutive frames, one batch at a time
-    (:class:`thermodepth.predict.StreamingOdometry`: every frame encoded once for both, the
+    (:class:`thermodepth.odometry.StreamingOdometry`: every frame encoded once for both, the
     last frame of a batch paired with the first of the next, so streaming gives every pair
     once)."""
 
@@ -310,7 +310,7 @@ class _Trajectory:
     def add(self, batch: list[tuple[str, np.ndarray]]) -> np.ndarray:
         """Depth (float32 ``[n, train.height, train.width]``) of ``batch`` (``(stem, raw uint16
         [H, W])`` in order) and the poses of the pairs that end in it."""
-        from thermodepth.predict import StreamingOdometry
+        from thermodepth.odometry import StreamingOdometry
 
         if self.odometry is None:
             size = batch[0][1].shape
