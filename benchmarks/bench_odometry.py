@@ -13,9 +13,10 @@ of ``--batch-size`` raw frames streamed through:
 Also timed alone: ``depth only`` (:func:`predict_depth`, what ``infer`` without
 ``--trajectory`` runs) and ``alignment only`` (the rotation of ``model.pose_prior``'s image
 alignment on the same pairs), so the remaining cost can be attributed. The median over
-``--repeats`` passes of ``--frames`` frames is reported per frame, with frames/s and the ratio
-to ``apart``, all measured in this one run; the 1-minute load average is printed (on a shared
-machine the absolute numbers move with the load, the ratios much less).
+``--repeats`` passes of ``--frames`` frames (the variants interleaved) is reported per frame,
+with frames/s and the ratio to ``apart``, all measured in this one run; the 1-minute load
+average is printed (on a shared machine the absolute numbers move with the load, the ratios
+much less).
 
 Usage::
 
@@ -103,15 +104,15 @@ def main() -> None:
         f"{params.model.pose_prior}; load average {os.getloadavg()[0]:.2f} on "
         f"{os.cpu_count()} cores"
     )
-    medians = {}
-    for name, run in variants.items():
+    for run in variants.values():
         run()  # warm-up
-        times = []
-        for _ in range(args.repeats):
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    for _ in range(args.repeats):  # interleaved, so that a change of load hits every variant
+        for name, run in variants.items():
             tick = time.perf_counter()
             run()
-            times.append(time.perf_counter() - tick)
-        medians[name] = statistics.median(times) / args.frames
+            times[name].append(time.perf_counter() - tick)
+    medians = {name: statistics.median(t) / args.frames for name, t in times.items()}
     print(f"{'variant':16s} {'ms/frame':>9s} {'frames/s':>9s} {'time / apart':>13s}")
     for name, sec in medians.items():
         print(f"{name:16s} {1e3 * sec:9.2f} {1 / sec:9.1f} {sec / medians['apart']:13.2f}")
