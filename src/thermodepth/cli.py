@@ -446,11 +446,12 @@ def run_infer(
 
     def flush(batch: list[tuple[str, np.ndarray]], out: Path, video: _VideoOut | None) -> None:
         # Resized here, not in the engine: a folder's frames may differ in size.
-        tick = time.perf_counter()
         if trajectory is None:
             frames = np.stack([resize_thermal(raw, *model_size) for _, raw in batch])
+            tick = time.perf_counter()
             depths = engine.predict(frames)
         else:  # one encoder pass per frame for depth and pose, at the input's resolution (K's)
+            tick = time.perf_counter()
             depths = trajectory.add(batch)
         summary.engine_seconds += time.perf_counter() - tick
         for (stem, raw), depth in zip(batch, depths, strict=True):
