@@ -48,6 +48,33 @@ def pytest_runtest_makereport(
     return report
 
 
+# The longest test files, longest first (seconds measured on a 2-core AVX2 machine, one process:
+# 698, 207, 142 of the suite's 1575). `make test` runs the files on two pytest-xdist workers
+# (`--dist loadfile --no-loadscope-reorder`: one file, one worker, in collection order), so these
+# start first and the other worker runs the rest beside them, instead of test_pipeline_e2e.py
+# starting halfway and running alone at the end.
+LONGEST_FILES_FIRST: tuple[str, ...] = (
+    "test_pipeline_e2e.py",
+    "test_distributed.py",
+    "test_training.py",
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Move the tests of :data:`LONGEST_FILES_FIRST` to the front, in that order; every file's
+    own test order is kept."""
+
+    def rank(item: pytest.Item) -> int:
+        name = item.path.name
+        return (
+            LONGEST_FILES_FIRST.index(name)
+            if name in LONGEST_FILES_FIRST
+            else len(LONGEST_FILES_FIRST)
+        )
+
+    items.sort(key=rank)  # stable
+
+
 @pytest.fixture(scope="module", autouse=True)
 def _free_module_tmp(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
