@@ -3,6 +3,7 @@ the longest files first (tests/conftest.py)."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -38,9 +39,13 @@ def _pytest_line(*overrides: str) -> str:
     make = shutil.which("make")
     if make is None:
         pytest.skip("make not installed")
+    # without the calling make's settings: under `make test TEST_WORKERS=0` the override is in
+    # this process's environment and MAKEFLAGS, and would reach this make too
+    calling = {"MAKEFLAGS", "MFLAGS", "MAKELEVEL", "TEST_WORKERS"}
+    env = {k: v for k, v in os.environ.items() if k not in calling}
     out = subprocess.run(
         [make, "-n", "-s", "test", *overrides],
-        cwd=ROOT, capture_output=True, text=True, check=True,
+        cwd=ROOT, env=env, capture_output=True, text=True, check=True,
     ).stdout  # fmt: skip
     return next(ln for ln in out.splitlines() if " -m pytest" in ln)
 
