@@ -30,7 +30,7 @@ from thermodepth.mapping import GroupMapping, map_group
 from thermodepth.params import Params
 from thermodepth.training import dataset as ds
 from thermodepth.training.dataset import processed_sequences
-from thermodepth.training.loop import TrainPaths, data_fingerprint, train
+from thermodepth.training.loop import TrainPaths, data_fingerprint, device_label, train
 from thermodepth.training.resume import (
     decide_resume,
     epoch_times_path,
@@ -716,6 +716,14 @@ def test_resume_after_stop_equals_uninterrupted(
     assert not previous_dir(paths.checkpoint_dir).exists()
 
 
+def test_device_label_names_the_cpu_instruction_set() -> None:
+    """What the checkpoint's ``devices`` record keeps: a CPU with the vector instructions its
+    kernels use, another device by its type (no GPU needed to build the label)."""
+    assert device_label(torch.device("cpu")) == f"cpu:{torch.backends.cpu.get_cpu_capability()}"
+    assert device_label(torch.device("cuda", 1)) == "cuda"
+    assert device_label(torch.device("mps")) == "mps"
+
+
 @pytest.mark.slow
 def test_resume_on_another_device_type_is_noted_and_recorded(
     tmp_path: Path,
@@ -725,33 +733,44 @@ def test_resume_on_another_device_type_is_noted_and_recorded(
     no_tracking: None,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    # An uninterrupted CPU run says so in every checkpoint.
+    # An uninterrupted CPU run says so in every checkpoint, with the CPU's vector instructions.
+    here = f"cpu:{torch.backends.cpu.get_cpu_capability()}"
+    assert here == device_label(torch.device("cpu")) and here != "cpu:"
     for name in ("last", "best_depth", "best_pose"):
-        assert load_checkpoint(reference[0].checkpoint_dir / f"{name}.pt")["devices"] == ["cpu"]
-    paths = _paths(data, tmp_path)
-    train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False, stop_after_epoch=1)
-    capsys.readouterr()
-    # As if epoch 1 had run on a GPU: resuming it here must say that the run now mixes devices.
-    last = paths.checkpoint_dir / "last.pt"
-    state = torch.load(last, map_location="cpu", weights_only=True)
-    state["devices"] = ["cuda"]
-    torch.save(state, last)
-    train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False)
-    out = capsys.readouterr().out
-    assert "resuming from" in out
-    assert f"note: {last} was trained on cuda; its remaining epochs run on cpu" in out
-    assert load_checkpoint(last)["devices"] == ["cpu", "cuda"]
-    # a last.pt from before the record: its epochs stay "unknown", with nothing to note
-    older = _paths(data, tmp_path / "older")
-    train(older, SCENE, tiny_params, project_root=tmp_path, progress=False, stop_after_epoch=1)
-    last = older.checkpoint_dir / "last.pt"
-    state = torch.load(last, map_location="cpu", weights_only=True)
-    del state["devices"]
-    torch.save(state, last)
-    capsys.readouterr()
-    train(older, SCENE, tiny_params, project_root=tmp_path, progress=False)
-    assert "was trained on" not in capsys.readouterr().out
-    assert load_checkpoint(last)["devices"] == ["cpu", "unknown"]
+        assert load_checkpoint(reference[0].checkpoint_dir / f"{name}.pt")["devices"] == [here]
+    # As if epoch 1 had run on a GPU, or on a CPU with other vector instructions: resuming it
+    # here must say that the run now mixes kinds of device.
+    other_cpu = "cpu:AVX2" if here != "cpu:AVX2" else "cpu:AVX512"
+    for i, before in enumerate(("cuda", other_cpu)):
+        paths = _paths(data, tmp_path / str(i))
+        train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False, stop_after_epoch=1)
+        last = paths.checkpoint_dir / "last.pt"
+        state = torch.load(last, map_location="cpu", weights_only=True)
+        state["devices"] = [before]
+        torch.save(state, last)
+        capsys.readouterr()
+        train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False)
+        out = capsys.readouterr().out
+        assert "resuming from" in out
+        assert f"note: {last} was trained on {before}; its remaining epochs run on {here}" in out
+        assert load_checkpoint(last)["devices"] == sorted([before, here])
+    # a last.pt from before the instruction set was recorded ("cpu"): the same device type, no
+    # note; and one from before the record: its epochs stay "unknown", with nothing to note
+    for i, record in enumerate((["cpu"], None)):
+        older = _paths(data, tmp_path / f"older{i}")
+        train(older, SCENE, tiny_params, project_root=tmp_path, progress=False, stop_after_epoch=1)
+        last = older.checkpoint_dir / "last.pt"
+        state = torch.load(last, map_location="cpu", weights_only=True)
+        if record is None:
+            del state["devices"]
+        else:
+            state["devices"] = record
+        torch.save(state, last)
+        capsys.readouterr()
+        train(older, SCENE, tiny_params, project_root=tmp_path, progress=False)
+        assert "was trained on" not in capsys.readouterr().out
+        expected = sorted([*(record or ["unknown"]), here])
+        assert load_checkpoint(last)["devices"] == expected
 
 
 def _sha256(path: Path) -> str:

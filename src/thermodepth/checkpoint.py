@@ -10,7 +10,7 @@ A checkpoint is a plain dict written with ``torch.save`` and read with ``weights
      "best": {"abs_rel": float, "ate": float},
      "input_range": {...},   # training input range (thermodepth.data.units.InputRange);
                              # written by training since the sensor-conventions work
-     "devices": ["cpu"]}     # device types the epochs ran on (training, since session 16)
+     "devices": ["cpu:AVX2"]}  # kinds of device the epochs ran on (training.loop.device_label)
 
 There is no CUDA RNG state: after the weights are initialized (on the CPU, before the move to the
 device) training draws no torch random numbers; its sample order and augmentation come from numpy

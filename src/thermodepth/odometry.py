@@ -3,8 +3,9 @@
 What ``thermodepth infer --trajectory`` runs (:class:`StreamingOdometry`). It lives apart from
 :mod:`thermodepth.predict`, which the train and eval stages depend on, so that this serving path
 can change without retraining the pipeline; it computes what :func:`~thermodepth.predict.
-predict_depth` and :func:`~thermodepth.predict.consecutive_relative_poses` compute
-(tests/test_eval.py checks it).
+predict_depth` and :func:`~thermodepth.predict.consecutive_relative_poses` compute, the pair
+poses by the same :func:`~thermodepth.predict.consecutive_pair_poses` (tests/test_eval.py checks
+it).
 """
 
 from __future__ import annotations
@@ -15,36 +16,11 @@ import numpy as np
 import torch
 
 from thermodepth.camera import scale_intrinsics
-from thermodepth.geometry import pose_vec2mat
-from thermodepth.predict import prepare_inputs
+from thermodepth.predict import consecutive_pair_poses, prepare_inputs
 
 if TYPE_CHECKING:
     from thermodepth.models import DepthPoseNet
     from thermodepth.params import Params
-
-
-def _consecutive_pair_poses(
-    model: DepthPoseNet,
-    imgs: torch.Tensor,
-    features: list[torch.Tensor] | None,
-    K: torch.Tensor | None,
-) -> np.ndarray:
-    """``(i+1)_T_i`` of the consecutive pairs of pose-network inputs ``imgs [n + 1, 1, h, w]``.
-
-    Args:
-        features: ``model.encode(imgs)`` for a shared-encoder pose head (reused, not encoded
-            again), else None.
-        K: float ``[3, 3]`` intrinsics at ``h × w``, or None (``model.pose_prior: none``).
-
-    Returns:
-        float64 ``[n, 4, 4]``.
-    """
-    tgt_feats = ref_feats = None
-    if features is not None:
-        tgt_feats, ref_feats = [f[:-1] for f in features], [f[1:] for f in features]
-    pairs_K = None if K is None else K.expand(len(imgs) - 1, 3, 3)
-    vec = model.pose(imgs[:-1], imgs[1:], tgt_feats, ref_feats, pairs_K)  # [n, 6], (i+1)_T_i
-    return pose_vec2mat(vec).double().cpu().numpy()
 
 
 class StreamingOdometry:
@@ -131,7 +107,7 @@ class StreamingOdometry:
                 pose_features = [torch.cat(pair) for pair in pairs]
         relative = np.zeros((0, 4, 4))
         if len(pose_inputs) >= 2:
-            relative = _consecutive_pair_poses(model, pose_inputs, pose_features, self.K)
+            relative = consecutive_pair_poses(model, pose_inputs, pose_features, self.K)
         self._last = (
             pose_inputs[-1:],
             None if pose_features is None else [f[-1:] for f in pose_features],

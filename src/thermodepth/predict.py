@@ -211,14 +211,33 @@ def consecutive_relative_poses(
     mats = []
     for chunk in consecutive_input_chunks(raws, params, batch_size, progress, scale):
         imgs = torch.from_numpy(chunk).to(device)
-        tgt_feats = ref_feats = None
-        if model.shares_encoder:
-            features = model.encode(imgs)
-            tgt_feats, ref_feats = [f[:-1] for f in features], [f[1:] for f in features]
-        pairs_K = None if K_model is None else K_model.expand(len(imgs) - 1, 3, 3)
-        vec = model.pose(imgs[:-1], imgs[1:], tgt_feats, ref_feats, pairs_K)  # [B, 6], (i+1)_T_i
-        mats.append(pose_vec2mat(vec).double().cpu().numpy())  # [B, 4, 4]
+        features = model.encode(imgs) if model.shares_encoder else None
+        mats.append(consecutive_pair_poses(model, imgs, features, K_model))  # [B, 4, 4]
     return np.concatenate(mats)
+
+
+def consecutive_pair_poses(
+    model: DepthPoseNet,
+    imgs: torch.Tensor,
+    features: list[torch.Tensor] | None,
+    K: torch.Tensor | None,
+) -> np.ndarray:
+    """``(i+1)_T_i`` of the consecutive pairs of pose-network inputs ``imgs [n + 1, 1, h, w]``.
+
+    Args:
+        features: ``model.encode(imgs)`` for a shared-encoder pose head (reused, not encoded
+            again), else None.
+        K: float ``[3, 3]`` intrinsics at ``h × w``, or None (``model.pose_prior: none``).
+
+    Returns:
+        float64 ``[n, 4, 4]``.
+    """
+    tgt_feats = ref_feats = None
+    if features is not None:
+        tgt_feats, ref_feats = [f[:-1] for f in features], [f[1:] for f in features]
+    pairs_K = None if K is None else K.expand(len(imgs) - 1, 3, 3)
+    vec = model.pose(imgs[:-1], imgs[1:], tgt_feats, ref_feats, pairs_K)  # [n, 6], (i+1)_T_i
+    return pose_vec2mat(vec).double().cpu().numpy()
 
 
 def chain_relative_poses(relative: np.ndarray) -> np.ndarray:

@@ -137,10 +137,12 @@ class TrainState:
     # wall seconds per epoch (curves TSV only: machine-dependent, so never in the metrics, and
     # not in last.pt either, whose bytes must not depend on the run: resume.epoch_times_path)
     epoch_seconds: list[float] = field(default_factory=list)
-    # device types ("cpu", "cuda") whose epochs are in this run, sorted; a run resumed on another
-    # device type than it started on adds in another float order (cuDNN, TF32, atomics) than
-    # one that stayed, so last.pt says so and a resume prints a note. "unknown": epochs of a
-    # last.pt written before the record existed (then no note: nothing to compare with).
+    # the kinds of device (device_label: "cpu:AVX2", "cpu:AVX512", "cuda") whose epochs are in
+    # this run, sorted; a run resumed on another device type adds in another float order (cuDNN,
+    # TF32, atomics) than one that stayed, and a CPU with other vector instructions rounds in
+    # other kernels, so last.pt says so and a resume prints a note. "cpu" / "cuda" alone: a
+    # last.pt from before the instruction set was recorded (it matches by device type).
+    # "unknown": before the record existed (then no note: nothing to compare with).
     devices: list[str] = field(default_factory=list)
 
 
@@ -312,6 +314,27 @@ def _make_model(params: Params, device: torch.device) -> tuple[DepthPoseNet, tor
     return model, optimizer
 
 
+def device_label(device: torch.device) -> str:
+    """The kind of device an epoch ran on, as the checkpoint's ``devices`` record keeps it.
+
+    A CPU with its vector instruction set (``torch.backends.cpu.get_cpu_capability()``:
+    ``"cpu:AVX2"``, ``"cpu:AVX512"``, ...): PyTorch and oneDNN choose their kernels by it, and
+    these round differently, so the same seed gives the same bytes only on the same kind
+    (README "Threads"). Any other device: its type (``"cuda"``, ``"mps"``).
+    """
+    if device.type == "cpu":
+        return f"cpu:{torch.backends.cpu.get_cpu_capability()}"
+    return device.type
+
+
+def _same_kind(recorded: str, label: str) -> bool:
+    """Whether a ``devices`` entry is the kind ``label`` names; an entry without an instruction
+    set (a last.pt from before it was recorded) matches by device type."""
+    if ":" not in recorded:
+        return recorded == label.split(":", 1)[0]
+    return recorded == label
+
+
 def _restore(
     state: dict[str, Any], model: DepthPoseNet, optimizer: torch.optim.Optimizer, path: Path
 ) -> TrainState:
@@ -343,8 +366,9 @@ def _save_all(
 ) -> list[str]:
     """best_* first, last.pt last: a kill in between re-runs the epoch and rewrites the same.
 
-    Only what the params and the data determine goes in (no run id, no wall times), so that
-    a resumed or repeated run writes the same bytes. Returns the names written, ``last`` last.
+    Only what the params, the data and the kind of device determine goes in (no run id, no
+    wall times), so that a resumed or repeated run on the same kind writes the same bytes.
+    Returns the names written, ``last`` last.
     """
     extra = {
         **fingerprints,
@@ -526,11 +550,13 @@ def _train(
                 paths.checkpoint_dir, sha256_file(last), st.epoch, stored
             )
             known = st.devices and "unknown" not in st.devices
-            if known and device.type not in st.devices and st.epoch < tp.epochs:
+            label = device_label(device)
+            here = any(_same_kind(recorded, label) for recorded in st.devices)
+            if known and not here and st.epoch < tp.epochs:
                 print(
                     f"train {scene}: note: {last} was trained on {', '.join(st.devices)}; its "
-                    f"remaining epochs run on {device.type}, so the weights will differ in "
-                    "the last digits from those of a run that stayed on one device"
+                    f"remaining epochs run on {label}, so the weights will differ in the last "
+                    "digits from those of a run that stayed on one kind of device"
                 )
     parallel = _data_parallel(model, params, ranks, device)
 
@@ -561,6 +587,7 @@ def _train(
         "scene": scene,
         "mode": tp.mode,
         "device": str(device),
+        "device_kind": device_label(device),  # the CPU's vector instructions: "cpu:AVX2"
         "resumed_from_epoch": st.epoch,
         "resume": resume_message,
         **_dvc_input_hashes(root, [paths.processed_root, paths.cache_dir]),
@@ -602,7 +629,7 @@ def _train(
                 loader, model, optimizer, params, ranks, parallel, st, iterations, epoch, run,
                 progress,
             )  # fmt: skip
-            st.devices = sorted({*st.devices, device.type})
+            st.devices = sorted({*st.devices, device_label(device)})
             val = validator.run(model)
             model.train()
             st.epoch = epoch + 1
