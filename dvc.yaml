@@ -104,6 +104,7 @@ stages:
         - pipeline/train.py
         - src/thermodepth/training
         - src/thermodepth/checkpoint.py
+        - src/thermodepth/cpu_kernels.py
         - src/thermodepth/models.py
         - src/thermodepth/rotation_alignment.py
         - src/thermodepth/losses.py
@@ -144,6 +145,7 @@ stages:
         - train.loss_image_order
         - train.pose_lr_scale
         - train.threads
+        - train.cpu_kernels   # the kernels' float order changes the weights
         - train.distributed.world_size  # the shards change the weights (not backend: transport)
         - train.distributed.batch_norm
         - eval.min_depth      # validation depth caps (best_depth selection); no other eval key
@@ -177,6 +179,7 @@ stages:
         - src/thermodepth/predict.py
         - src/thermodepth/metrics.py
         - src/thermodepth/checkpoint.py
+        - src/thermodepth/cpu_kernels.py
         - src/thermodepth/models.py
         - src/thermodepth/rotation_alignment.py
         - src/thermodepth/geometry.py
@@ -225,6 +228,7 @@ stages:
         - src/thermodepth/predict.py
         - src/thermodepth/metrics.py
         - src/thermodepth/checkpoint.py
+        - src/thermodepth/cpu_kernels.py
         - src/thermodepth/models.py
         - src/thermodepth/rotation_alignment.py
         - src/thermodepth/geometry.py

@@ -132,6 +132,9 @@ train:                      # training loop (stage: train); paper setup: profile
   threads: 1                # intra-op CPU threads of training (torch.set_num_threads), fixed so that results are the same on any machine
                             # (they change with the count); 1: no collapse when other processes share the cores (benchmarks/bench_threads.py;
                             # upstream: PyTorch's default, one thread per core)
+  cpu_kernels: portable     # portable: ATen, oneDNN and MKL pinned to the same code paths on any x86 CPU with AVX2 (AVX2 kernels,
+                            # MKL_CBWR=COMPATIBLE), so that the weights need not depend on the CPU's vector instructions or vendor |
+                            # native: each library picks the fastest for the CPU (upstream); README "Threads and CPU kernels"
   keep_previous: 2          # set-aside runs kept in checkpoints/<scene>.previous/<UTC>/ when a retrain starts (oldest deleted first;
                             # each holds last/best_depth/best_pose, ~325 MB at 256x320); 0: keep none. Not a DVC param (results unchanged)
   distributed:              # data-parallel training (PyTorch DDP, launched by torchrun; docs/training.md "Several GPUs or machines")

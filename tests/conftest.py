@@ -18,8 +18,14 @@ import cv2
 import numpy as np
 import pytest
 
+from thermodepth.cpu_kernels import PORTABLE_ENV
 from thermodepth.data import layout
 from thermodepth.params import Params, load_params
+
+# The test processes compute with the default kernels of training (train.cpu_kernels:
+# portable), fixed before any test computes: in-process training then writes the bytes the stage
+# scripts write, and applying the default in-process is allowed.
+os.environ.update(PORTABLE_ENV)
 
 if TYPE_CHECKING:
     from thermodepth.training.loop import TrainPaths

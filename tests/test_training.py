@@ -716,9 +716,13 @@ def test_resume_after_stop_equals_uninterrupted(
     assert not previous_dir(paths.checkpoint_dir).exists()
 
 
-def test_device_label_names_the_cpu_instruction_set() -> None:
-    """What the checkpoint's ``devices`` record keeps: a CPU with the vector instructions its
-    kernels use, another device by its type (no GPU needed to build the label)."""
+def test_device_label_names_the_cpu_kernels(monkeypatch: pytest.MonkeyPatch) -> None:
+    """What the checkpoint's ``devices`` record keeps: a CPU with the kernels it computes with
+    (the test processes run the default, portable ones: tests/conftest.py), a CPU whose
+    environment does not pin them with its vector instructions, another device by its type (no
+    GPU needed to build the label)."""
+    assert device_label(torch.device("cpu")) == "cpu:portable"
+    monkeypatch.delenv("MKL_CBWR")
     assert device_label(torch.device("cpu")) == f"cpu:{torch.backends.cpu.get_cpu_capability()}"
     assert device_label(torch.device("cuda", 1)) == "cuda"
     assert device_label(torch.device("mps")) == "mps"
@@ -733,15 +737,14 @@ def test_resume_on_another_device_type_is_noted_and_recorded(
     no_tracking: None,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    # An uninterrupted CPU run says so in every checkpoint, with the CPU's vector instructions.
-    here = f"cpu:{torch.backends.cpu.get_cpu_capability()}"
-    assert here == device_label(torch.device("cpu")) and here != "cpu:"
+    # An uninterrupted CPU run says so in every checkpoint, with the kernels it computed with.
+    here = "cpu:portable"
+    assert here == device_label(torch.device("cpu"))
     for name in ("last", "best_depth", "best_pose"):
         assert load_checkpoint(reference[0].checkpoint_dir / f"{name}.pt")["devices"] == [here]
-    # As if epoch 1 had run on a GPU, or on a CPU with other vector instructions: resuming it
-    # here must say that the run now mixes kinds of device.
-    other_cpu = "cpu:AVX2" if here != "cpu:AVX2" else "cpu:AVX512"
-    for i, before in enumerate(("cuda", other_cpu)):
+    # As if epoch 1 had run on a GPU, or on a CPU with its native kernels: resuming it here
+    # must say that the run now mixes kinds of device.
+    for i, before in enumerate(("cuda", "cpu:AVX512")):
         paths = _paths(data, tmp_path / str(i))
         train(paths, SCENE, tiny_params, project_root=tmp_path, progress=False, stop_after_epoch=1)
         last = paths.checkpoint_dir / "last.pt"

@@ -22,6 +22,7 @@ from pathlib import Path
 import torch
 
 from thermodepth.checkpoint import load_model
+from thermodepth.cpu_kernels import apply_cpu_kernels
 from thermodepth.fileio import write_json
 from thermodepth.measured_groups import add_split_arguments, open_split
 from thermodepth.pose_optimum import measure_pose_optimum, optimum_table, save_angle_figure
@@ -45,6 +46,7 @@ def main() -> None:
     parser.add_argument("--figure", type=Path, help="PNG of the angles' distributions")
     args = parser.parse_args()
     split = open_split(args)
+    apply_cpu_kernels(split.params.train.cpu_kernels)  # as training does, before any computation
     torch.set_num_threads(split.params.train.threads)
     model = None
     if args.checkpoint is not None:

@@ -10,7 +10,7 @@ A checkpoint is a plain dict written with ``torch.save`` and read with ``weights
      "best": {"abs_rel": float, "ate": float},
      "input_range": {...},   # training input range (thermodepth.data.units.InputRange);
                              # written by training since the sensor-conventions work
-     "devices": ["cpu:AVX2"]}  # kinds of device the epochs ran on (training.loop.device_label)
+     "devices": ["cpu:portable"]}  # kinds of device the epochs ran on (training.loop.device_label)
 
 There is no CUDA RNG state: after the weights are initialized (on the CPU, before the move to the
 device) training draws no torch random numbers; its sample order and augmentation come from numpy
@@ -69,6 +69,8 @@ KEYS_ADDED: dict[tuple[str, str], Any] = {
     # such a checkpoint then uses (a result-invariant choice for eval up to float summation order).
     ("train", "threads"): 1,
     ("train", "keep_previous"): 2,
+    # before train.cpu_kernels every run used the kernels the libraries chose for its CPU
+    ("train", "cpu_kernels"): "native",
     # one process (no torch.distributed) before data-parallel training existed
     ("train", "distributed"): {"world_size": 1, "batch_norm": "sync", "backend": "auto"},
 }
@@ -221,8 +223,11 @@ def _check_structure(state: dict[str, Any], path: Path) -> None:
             raise CheckpointError(
                 f"{path}: malformed checkpoint: '{key}' has type {type(state[key]).__name__}"
             )
+    # (tensors read onto the meta device have no values to check: eval reads the params so)
     bad = [
-        k for k, v in model.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())
+        k
+        for k, v in model.items()
+        if v.is_floating_point() and not v.is_meta and not bool(torch.isfinite(v).all())
     ]
     if bad:
         raise CheckpointError(
@@ -242,7 +247,10 @@ def _to_cpu(obj: Any) -> Any:
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Read and check a checkpoint dict (``weights_only=True``); problems are one-line errors."""
+    """Read and check a checkpoint dict (``weights_only=True``); problems are one-line errors.
+
+    ``map_location="meta"`` reads the structure and params without the tensors' values (and
+    without computing anything: evaluation fixes its CPU kernels after that read)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found (run the train stage first)")

@@ -21,6 +21,7 @@ SceneType = Literal["indoor", "outdoor"]
 SCENE_TYPES: tuple[str, ...] = ("indoor", "outdoor")
 # train.loss_image_order (thermodepth.training.dataset): whether the loss images are mapped before
 # or after the shared flip / scale-crop / resize.
+CpuKernels = Literal["portable", "native"]
 LossImageOrder = Literal["map_then_augment", "augment_then_map"]
 # synth.sensor (thermodepth.synth.radiometry.RESPONSES): the synthetic camera's response.
 SensorResponseName = Literal["flir14", "lepton14", "tlinear16"]
@@ -327,6 +328,9 @@ class TrainParams:
     # the result: float reductions split over threads sum in another order, so one fixed count
     # gives the same weights on any machine (upstream: PyTorch's default, one per core).
     threads: int
+    # CPU vector kernels (thermodepth.cpu_kernels): "portable" pins ATen, oneDNN and MKL to
+    # kernels every x86 CPU with AVX2 runs alike; "native" lets them pick per CPU (upstream).
+    cpu_kernels: CpuKernels
     # Set-aside runs kept in checkpoints/<scene>.previous/ (each a full last/best_* set, ~325 MB
     # at the paper's size); the oldest beyond this are deleted when a new run sets one aside.
     keep_previous: int

@@ -8,8 +8,14 @@ from typing import Any
 
 import torch
 
-from thermodepth.checkpoint import checkpoint_path, load_checkpoint, load_model
+from thermodepth.checkpoint import (
+    checkpoint_params,
+    checkpoint_path,
+    load_checkpoint,
+    model_from_state,
+)
 from thermodepth.config import to_dict
+from thermodepth.cpu_kernels import apply_cpu_kernels
 from thermodepth.fileio import sha256_file
 from thermodepth.params import Params
 
@@ -44,13 +50,18 @@ def load_evaluated(
 ) -> tuple[Any, Params, int, Evaluated]:
     """Model, its params, its epoch and its identity (:class:`Evaluated`).
 
-    Sets the intra-op thread count to the one the model was trained with (``train.threads`` of
-    its params): test metrics, too, should not depend on the machine's core count.
+    Sets the CPU kernels and the intra-op thread count to those the model was trained with
+    (``train.cpu_kernels``, ``train.threads`` of its params), before anything is computed: test
+    metrics, too, should not depend on the machine's CPU or core count. The params are read
+    first onto the meta device, which computes nothing (loading tensors onto the CPU would fix
+    PyTorch's kernels before :func:`~thermodepth.cpu_kernels.apply_cpu_kernels` ran).
     """
     path = checkpoint_path(checkpoint_dir, name)
-    model, params = load_model(path, device)
-    torch.set_num_threads(params.train.threads)
+    trained = checkpoint_params(load_checkpoint(path, map_location="meta"), path)
+    apply_cpu_kernels(trained.train.cpu_kernels)
+    torch.set_num_threads(trained.train.threads)
     state = load_checkpoint(path)
+    model, params = model_from_state(state, path, device)
     stored = state.get("mlflow_run_id")
     evaluated = Evaluated(name, sha256_file(path), stored if isinstance(stored, str) else None)
     return model, params, int(state["epoch"]), evaluated

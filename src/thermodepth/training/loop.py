@@ -30,6 +30,7 @@ from thermodepth.checkpoint import (
     restore_rng,
     save_checkpoint,
 )
+from thermodepth.cpu_kernels import apply_cpu_kernels, cpu_kind
 from thermodepth.data.layout import PROC_CAM, PROC_POSES, read_split, split_file
 from thermodepth.data.processed import ProcessedSequence
 from thermodepth.data.units import InputRange, training_input_range
@@ -137,7 +138,7 @@ class TrainState:
     # wall seconds per epoch (curves TSV only: machine-dependent, so never in the metrics, and
     # not in last.pt either, whose bytes must not depend on the run: resume.epoch_times_path)
     epoch_seconds: list[float] = field(default_factory=list)
-    # the kinds of device (device_label: "cpu:AVX2", "cpu:AVX512", "cuda") whose epochs are in
+    # the kinds of device (device_label: "cpu:portable", "cpu:AVX2", "cuda") whose epochs are in
     # this run, sorted; a run resumed on another device type adds in another float order (cuDNN,
     # TF32, atomics) than one that stayed, and a CPU with other vector instructions rounds in
     # other kernels, so last.pt says so and a resume prints a note. "cpu" / "cuda" alone: a
@@ -317,13 +318,14 @@ def _make_model(params: Params, device: torch.device) -> tuple[DepthPoseNet, tor
 def device_label(device: torch.device) -> str:
     """The kind of device an epoch ran on, as the checkpoint's ``devices`` record keeps it.
 
-    A CPU with its vector instruction set (``torch.backends.cpu.get_cpu_capability()``:
-    ``"cpu:AVX2"``, ``"cpu:AVX512"``, ...): PyTorch and oneDNN choose their kernels by it, and
+    A CPU with the kernels it computed with (:func:`thermodepth.cpu_kernels.cpu_kind`):
+    ``"cpu:portable"`` under ``train.cpu_kernels: portable``, else its vector instruction set
+    (``"cpu:AVX2"``, ``"cpu:AVX512"``, ...), by which PyTorch and oneDNN choose their kernels;
     these round differently, so the same seed gives the same bytes only on the same kind
-    (README "Threads"). Any other device: its type (``"cuda"``, ``"mps"``).
+    (README "Threads and CPU kernels"). Any other device: its type (``"cuda"``, ``"mps"``).
     """
     if device.type == "cpu":
-        return f"cpu:{torch.backends.cpu.get_cpu_capability()}"
+        return f"cpu:{cpu_kind()}"
     return device.type
 
 
@@ -496,7 +498,9 @@ def train(
     tp = params.train
     # (deadline, limit): monotonic seconds at which time_limit_s runs out, and the limit
     deadline = None if time_limit_s is None else (time.monotonic() + time_limit_s, time_limit_s)
-    # A fixed intra-op thread count: the weights depend on it (train.threads, params.yaml).
+    # Fixed kernels and intra-op thread count, before anything is computed: the weights depend
+    # on both (train.cpu_kernels, train.threads; params.yaml).
+    apply_cpu_kernels(tp.cpu_kernels)
     torch.set_num_threads(tp.threads)
     # the one device rule (train, eval, infer); each rank of a CUDA job takes GPU LOCAL_RANK
     with distributed.process_group(tp, resolve_device(tp.device)) as (ranks, device):
@@ -587,7 +591,7 @@ def _train(
         "scene": scene,
         "mode": tp.mode,
         "device": str(device),
-        "device_kind": device_label(device),  # the CPU's vector instructions: "cpu:AVX2"
+        "device_kind": device_label(device),  # the CPU's kernels: "cpu:portable", "cpu:AVX2"
         "resumed_from_epoch": st.epoch,
         "resume": resume_message,
         **_dvc_input_hashes(root, [paths.processed_root, paths.cache_dir]),
