@@ -7,7 +7,7 @@ medians and their ratio come from one run. At the end each child prints a hash o
 the two settings compute in other float orders, so the hashes differ on a machine where the
 native kernels are not the portable ones.
 
-Usage: ``python benchmarks/bench_cpu_kernels.py [--rounds 20] [--batch 4] [--size 64x80]``
+Usage: ``python benchmarks/bench_cpu_kernels.py [--rounds 20] [--batch 4] [--size HxW]``
 """
 
 from __future__ import annotations
@@ -79,9 +79,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--rounds", type=int, default=20, help="timed steps per setting")
     parser.add_argument("--batch", type=int, default=4)
-    parser.add_argument("--size", default="64x80", help="HxW (default: params.yaml's)")
+    parser.add_argument("--size", default=None, help="HxW (default: params.yaml's train size)")
     parser.add_argument("--child", choices=SETTINGS, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.size is None:
+        from thermodepth.params import load_params
+
+        train = load_params().train
+        args.size = f"{train.height}x{train.width}"
     height, width = (int(x) for x in args.size.split("x"))
     if args.child:
         run_child(args.child, height, width, args.batch)
